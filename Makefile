@@ -1,0 +1,27 @@
+# The whole set-up: `make demo` and `make test` each create .venv and install everything.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+DEMO_DIR ?= demo_out
+
+.PHONY: install demo test bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	# the CPU build of torch lies on disk; any looser spec would pull GBs of CUDA wheels
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+demo: install
+	$(VENV)/bin/h2a demo --out $(DEMO_DIR)
+
+test: install
+	$(PY) -m pytest -q tests
+
+clean:
+	rm -rf $(DEMO_DIR) .pytest_cache

@@ -1,0 +1,171 @@
+"""``h2a``: run, synth, inspect, score, demo.
+
+Exit status: 0 when the command finished (rejects are normal), 2 for a usage or config error, 1 for
+a fatal error; always a one-line message, a traceback only with ``--debug``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from human2afford.config import ConfigError
+
+
+class UsageError(Exception):
+    pass
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be WxH, e.g. 480x360, not {text!r}") from None
+    if w < 32 or h < 32:
+        raise argparse.ArgumentTypeError("size must be at least 32x32")
+    return w, h
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="TOML file with [run] and per-stage sections")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one config value (repeatable), e.g. --set track.num_points=500")
+    p.add_argument("--executor", choices=["ray", "serial"], help="default: ray")
+    p.add_argument("--workers", type=int, dest="num_workers", help="local Ray CPUs (default: all)")
+    p.add_argument("--ray-address", help="join this Ray cluster instead of starting a local one")
+    p.add_argument("--s3-endpoint", help="S3-compatible endpoint, e.g. http://127.0.0.1:9000")
+    p.add_argument("--shard-size", type=int, help="clips per shard")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="h2a", description="Human2Afford: affordance data from human videos")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run (or resume) the pipeline")
+    run.add_argument("--videos", required=True, help="directory or s3://bucket/prefix of clips")
+    run.add_argument("--out", required=True, help="output directory or s3://bucket/prefix")
+    _add_run_options(run)
+
+    synth = sub.add_parser("synth", help="write synthetic clips with ground truth")
+    synth.add_argument("--out", required=True)
+    synth.add_argument("--clips", type=int, default=4)
+    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--size", type=_size, default=(480, 360), help="WxH (default 480x360)")
+
+    inspect = sub.add_parser("inspect", help="summarise a shard, or a run directory's funnel")
+    inspect.add_argument("path", help="a .parquet file or a run's --out directory")
+    inspect.add_argument("--rows", type=int, default=3, help="records to show")
+    inspect.add_argument("--render", metavar="DIR", help="write PNGs of samples here")
+    inspect.add_argument("--json", action="store_true", help="machine-readable output")
+    inspect.add_argument("--s3-endpoint")
+
+    score = sub.add_parser("score", help="score a run's dataset against the clips' gt.json")
+    score.add_argument("out", help="the run's --out directory")
+    score.add_argument("--videos", required=True, help="the clips (with NAME.gt.json)")
+    score.add_argument("--json", metavar="FILE", help="also write the full score here")
+
+    demo = sub.add_parser("demo", help="synthesise clips, run the pipeline on them, render samples")
+    demo.add_argument("--out", default="demo_out")
+    demo.add_argument("--clips", type=int, default=6)
+    demo.add_argument("--seed", type=int, default=0)
+    _add_run_options(demo)
+    return parser
+
+
+def _load_cfg(args: argparse.Namespace):
+    from human2afford.config import load_config
+
+    return load_config(args.config, args.overrides, executor=args.executor, num_workers=args.num_workers,
+                       ray_address=args.ray_address, s3_endpoint=args.s3_endpoint, shard_size=args.shard_size,
+                       progress=False if args.no_progress else None)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from human2afford.pipeline import run_pipeline
+    from human2afford.report import format_funnel
+
+    report = run_pipeline(_load_cfg(args), args.videos, args.out)
+    print(format_funnel(report))
+    print(f"dataset: {args.out.rstrip('/')}/dataset/  report: {args.out.rstrip('/')}/report.json")
+    return 0
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    import time
+
+    from human2afford.synth import generate
+
+    if args.clips < 1:
+        raise UsageError("--clips must be at least 1")
+    t0 = time.perf_counter()
+    paths = generate(args.out, args.clips, args.seed, args.size)
+    print(f"wrote {len(paths)} clips to {args.out} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from human2afford.inspect import inspect_path
+
+    print(inspect_path(args.path, rows=args.rows, render_dir=args.render, as_json=args.json,
+                       s3_endpoint=args.s3_endpoint))
+    return 0
+
+
+def cmd_score(args: argparse.Namespace) -> int:
+    from human2afford.scoring import format_score, load_dataset_rows, score_dataset
+
+    report = score_dataset(load_dataset_rows(args.out), args.videos)
+    print(format_score(report))
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1, default=str))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from human2afford.inspect import render_run
+    from human2afford.pipeline import run_pipeline
+    from human2afford.report import format_funnel
+    from human2afford.scoring import format_score, load_dataset_rows, score_dataset
+    from human2afford.synth import generate
+
+    out = Path(args.out)
+    clips = out / "clips"
+    print(f"synthesising {args.clips} clips into {clips} ...")
+    generate(clips, args.clips, args.seed, (480, 360))
+    report = run_pipeline(_load_cfg(args), str(clips), str(out / "run"))
+    print(format_funnel(report))
+    rendered = render_run(str(out / "run"), str(out / "samples"))
+    print(format_score(score_dataset(load_dataset_rows(out / "run"), clips)))
+    print(f"dataset: {out / 'run' / 'dataset'}  report: {out / 'run' / 'report.json'}")
+    print(f"rendered samples: {len(rendered)} PNGs in {out / 'samples'}")
+    return 0
+
+
+COMMANDS = {"run": cmd_run, "synth": cmd_synth, "inspect": cmd_inspect, "score": cmd_score, "demo": cmd_demo}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except (ConfigError, UsageError) as e:
+        if args.debug:
+            raise
+        print(f"h2a: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("h2a: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # fatal: one line unless --debug
+        if args.debug:
+            raise
+        first = (str(e).strip().splitlines() or [""])[0][:300]
+        print(f"h2a: fatal: {type(e).__name__}: {first}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

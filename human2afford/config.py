@@ -1,0 +1,169 @@
+"""One typed root config: a sub-model per stage, loaded from TOML plus ``--set`` overrides.
+
+Validated once; each stage's part is hashed (with the hashes of the stages before it) to key its
+outputs, so a change to one stage recomputes that stage and those after it, nothing else.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class StageConfig(_Strict):
+    """Common to every stage: which registered backend runs it (``auto`` picks per record)."""
+
+    backend: str = "auto"
+
+
+class IngestConfig(StageConfig):
+    min_frames: int = Field(2, ge=2, description="clips with fewer decodable frames are rejected")
+    max_frames: int = Field(100_000, ge=2)
+    max_sidecar_bytes: int = Field(64 * 2**20, description="larger sidecars are refused unread")
+
+
+class KeyframesConfig(StageConfig):
+    touch_tol_m: float = Field(0.012, description="tip-to-surface distance beyond the finger radius that counts as touching")
+    finger_radius_m: float = Field(0.008, description="fingertip radius assumed when drawing the hand")
+    occluded_max_m: float = Field(0.15, description="a tip hidden behind the object by at most this depth counts as on its far face")
+    rest_speed_m: float = Field(0.0015, description="mean joint motion per frame below which the hand is at rest")
+    max_gap_s: float = Field(2.0, gt=0, description="pre-contact frame at most this long before contact")
+    min_gap_frames: int = Field(1, ge=1)
+    contact_region_m: float = Field(0.05, gt=0, description="radius around the grasp centre the hand must leave in I_p")
+    hand_margin_px: int = Field(4, ge=0)
+
+
+class DepthConfig(StageConfig):
+    pass
+
+
+class MaskConfig(StageConfig):
+    plane_inlier_m: float = Field(0.006, gt=0, description="RANSAC inlier distance for the support plane")
+    min_height_m: float = Field(0.008, gt=0, description="points this far above the support plane are object candidates")
+    edge_jump_m: float = Field(0.015, gt=0, description="depth jump between neighbours that separates regions")
+    seed_radius_m: float = Field(0.015, gt=0)
+    grabcut_iters: int = Field(3, ge=0, description="0 disables the colour refinement")
+    ransac_iters: int = Field(200, ge=10)
+    seed: int = 0
+
+
+class HandConfig(StageConfig):
+    pass
+
+
+class PoseConfig(StageConfig):
+    finger_radius_m: float = 0.008
+    occluded_max_m: float = 0.15
+
+
+class TrackConfig(StageConfig):
+    num_points: int = Field(300, ge=8)
+    win_px: int = Field(21, ge=5)
+    pyramid_levels: int = Field(3, ge=0)
+    fb_max_px: float = Field(1.0, gt=0, description="forward-backward error above which a track is dropped")
+    max_frames_chained: int = Field(120, ge=1, description="track through at most this many frames")
+    seed: int = 0
+
+
+class ContactConfig(StageConfig):
+    max_components: int = Field(3, ge=1, le=8)
+    finger_width_m: float = Field(0.009, gt=0, description="half-width of the finger region around each bone")
+    min_points: int = Field(3, ge=1)
+    seed: int = 0
+
+
+class DatasetConfig(StageConfig):
+    rgb_format: Literal["png", "jpeg"] = "png"
+    jpeg_quality: int = Field(95, ge=50, le=100)
+
+
+class RunConfig(_Strict):
+    """How to run; never part of a stage's hash (results do not depend on it)."""
+
+    executor: Literal["ray", "serial"] = "ray"
+    num_workers: int | None = Field(None, ge=1, description="Ray CPUs to start locally (default: all)")
+    ray_address: str | None = None
+    shard_size: int = Field(4, ge=1, description="clips per shard (one Ray task per stage and shard)")
+    s3_endpoint: str | None = None
+    progress: bool = True
+
+
+STAGE_FIELDS = ("ingest", "keyframes", "depth", "mask", "hand", "pose", "track", "contact", "dataset")
+
+
+class PipelineConfig(_Strict):
+    run: RunConfig = RunConfig()
+    ingest: IngestConfig = IngestConfig()
+    keyframes: KeyframesConfig = KeyframesConfig()
+    depth: DepthConfig = DepthConfig()
+    mask: MaskConfig = MaskConfig()
+    hand: HandConfig = HandConfig()
+    pose: PoseConfig = PoseConfig()
+    track: TrackConfig = TrackConfig()
+    contact: ContactConfig = ContactConfig()
+    dataset: DatasetConfig = DatasetConfig()
+
+    def stage_config(self, name: str) -> StageConfig:
+        return getattr(self, name)
+
+    def config_hash(self) -> str:
+        """Hash of everything that shapes results (all stage sections, not ``run``)."""
+        return digest({name: self.stage_config(name).model_dump(mode="json") for name in STAGE_FIELDS})
+
+
+def digest(obj: Any, length: int = 16) -> str:
+    """Stable short sha256 of a JSON-able object."""
+    text = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:length]
+
+
+class ConfigError(ValueError):
+    """A usage or config error (exit status 2)."""
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word is a string
+
+
+def apply_override(data: dict[str, Any], assignment: str) -> None:
+    """Apply ``section.key=value`` (value in TOML syntax, bare words as strings) to ``data``."""
+    if "=" not in assignment:
+        raise ConfigError(f"override {assignment!r} is not of the form section.key=value")
+    path, text = assignment.split("=", 1)
+    keys = path.strip().split(".")
+    node = data
+    for k in keys[:-1]:
+        node = node.setdefault(k, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"override {assignment!r}: {k!r} is not a section")
+    node[keys[-1]] = _parse_value(text.strip())
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] = (), **run: Any) -> PipelineConfig:
+    """TOML file (optional) + ``section.key=value`` overrides + run settings -> validated config."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise ConfigError(f"cannot read config {path}: {e}") from None
+    for o in overrides:
+        apply_override(data, o)
+    run_section = data.setdefault("run", {})
+    run_section.update({k: v for k, v in run.items() if v is not None})
+    try:
+        return PipelineConfig.model_validate(data)
+    except ValueError as e:
+        first = str(e).splitlines()
+        raise ConfigError("invalid config: " + "; ".join(first[1:3] if len(first) > 2 else first)) from None

@@ -1,0 +1,232 @@
+"""Streaming video and depth access, and the image codecs of records.
+
+Nothing here holds a whole video in memory: frames are decoded one at a time and only the requested
+ones are kept; sidecar depth ``.npz`` archives are read frame by frame from the compressed stream.
+"""
+from __future__ import annotations
+
+import zipfile
+from dataclasses import dataclass
+from typing import BinaryIO, Iterable, Iterator
+
+import av
+import cv2
+import numpy as np
+
+
+class MediaError(Exception):
+    """A clip's video or depth cannot be used; the message is the reject reason."""
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    num_frames: int
+    width: int
+    height: int
+    fps: float
+
+
+def _open_container(source: str | BinaryIO):
+    try:
+        return av.open(source, mode="r")
+    except (av.error.FFmpegError, OSError, ValueError) as e:
+        raise MediaError(f"not a readable video container ({type(e).__name__}: {_short(e)})") from None
+
+
+def _short(e: Exception, n: int = 160) -> str:
+    text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return text[:n]
+
+
+def _video_stream(container):
+    streams = container.streams.video
+    if not streams:
+        raise MediaError("file has no video stream")
+    stream = streams[0]
+    stream.thread_type = "AUTO"
+    return stream
+
+
+def probe_video(source: str | BinaryIO) -> VideoInfo:
+    """Decode every frame once (streaming) to learn the true decodable frame count.
+
+    Raises :class:`MediaError` for containers or codecs that cannot be decoded.
+    """
+    container = _open_container(source)
+    try:
+        stream = _video_stream(container)
+        rate = stream.average_rate or stream.guessed_rate or 30
+        count, width, height = 0, 0, 0
+        try:
+            for frame in container.decode(stream):
+                if count == 0:
+                    width, height = frame.width, frame.height
+                count += 1
+        except av.error.FFmpegError as e:
+            if count == 0:
+                raise MediaError(f"cannot decode video stream ({_short(e)})") from None
+            # a truncated tail: keep the frames that decoded
+        if count == 0:
+            codec = stream.codec_context.name if stream.codec_context else "unknown"
+            raise MediaError(f"no decodable frames (codec {codec})")
+        return VideoInfo(count, width, height, float(rate))
+    finally:
+        container.close()
+
+
+def iter_frames(source: str | BinaryIO, indices: Iterable[int]) -> Iterator[tuple[int, np.ndarray]]:
+    """Yield ``(index, rgb)`` for the requested frame indices in increasing order.
+
+    ``rgb``: (H, W, 3) uint8. Decodes sequentially and drops the frames not asked for.
+    """
+    wanted = sorted(set(int(i) for i in indices))
+    if not wanted:
+        return
+    container = _open_container(source)
+    try:
+        stream = _video_stream(container)
+        pos = 0
+        k = 0
+        for frame in container.decode(stream):
+            if pos == wanted[k]:
+                yield pos, frame.to_ndarray(format="rgb24")
+                k += 1
+                if k == len(wanted):
+                    return
+            pos += 1
+        raise MediaError(f"frame {wanted[k]} is past the decodable end ({pos} frames)")
+    except av.error.FFmpegError as e:
+        raise MediaError(f"decode failed ({_short(e)})") from None
+    finally:
+        container.close()
+
+
+def read_frames(source: str | BinaryIO, indices: Iterable[int]) -> dict[int, np.ndarray]:
+    return dict(iter_frames(source, indices))
+
+
+# ---- sidecar depth: .npz with array `depth` [T, H, W], float32 metres or uint16 millimetres ----
+
+
+@dataclass(frozen=True)
+class DepthInfo:
+    num_frames: int
+    height: int
+    width: int
+    dtype: np.dtype
+
+
+def _open_depth_member(fileobj: BinaryIO):
+    try:
+        zf = zipfile.ZipFile(fileobj)
+    except (zipfile.BadZipFile, OSError, ValueError) as e:
+        raise MediaError(f"depth file is not an .npz archive ({_short(e)})") from None
+    names = zf.namelist()
+    if "depth.npy" not in names:
+        raise MediaError(f"depth .npz has no array 'depth' (has {sorted(n[:-4] for n in names)[:5]})")
+    member = zf.open("depth.npy")
+    try:
+        version = np.lib.format.read_magic(member)
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = read_header(member)
+    except (ValueError, OSError, zipfile.BadZipFile) as e:
+        raise MediaError(f"depth array header unreadable ({_short(e)})") from None
+    if len(shape) != 3:
+        raise MediaError(f"depth must have shape [T, H, W], got {list(shape)}")
+    if fortran:
+        raise MediaError("depth array is Fortran-ordered; store it C-ordered")
+    if dtype not in (np.dtype("<f4"), np.dtype("<u2"), np.dtype("<f8")):
+        raise MediaError(f"depth dtype must be float32 metres or uint16 millimetres, got {dtype}")
+    return zf, member, DepthInfo(shape[0], shape[1], shape[2], dtype)
+
+
+def depth_info(fileobj: BinaryIO) -> DepthInfo:
+    zf, member, info = _open_depth_member(fileobj)
+    member.close()
+    zf.close()
+    return info
+
+
+def iter_depth(fileobj: BinaryIO, indices: Iterable[int]) -> Iterator[tuple[int, np.ndarray]]:
+    """Yield ``(index, depth)`` with depth (H, W) float32 metres, 0 where unknown (NaN/inf/<=0)."""
+    wanted = sorted(set(int(i) for i in indices))
+    zf, member, info = _open_depth_member(fileobj)
+    try:
+        frame_bytes = info.height * info.width * info.dtype.itemsize
+        pos = 0
+        for idx in wanted:
+            if idx >= info.num_frames:
+                raise MediaError(f"depth has {info.num_frames} frames; frame {idx} requested")
+            while pos < idx:  # skip forward through the compressed stream
+                if len(member.read(frame_bytes)) != frame_bytes:
+                    raise MediaError("depth array is truncated")
+                pos += 1
+            raw = member.read(frame_bytes)
+            if len(raw) != frame_bytes:
+                raise MediaError("depth array is truncated")
+            pos += 1
+            yield idx, to_metres(np.frombuffer(raw, dtype=info.dtype).reshape(info.height, info.width))
+    except zipfile.BadZipFile as e:
+        raise MediaError(f"depth archive corrupt ({_short(e)})") from None
+    finally:
+        member.close()
+        zf.close()
+
+
+def to_metres(depth: np.ndarray) -> np.ndarray:
+    """uint16 mm or float metres -> (H, W) float32 metres with unknown = 0."""
+    d = depth.astype(np.float32) / 1000.0 if depth.dtype == np.uint16 else depth.astype(np.float32)
+    d[~np.isfinite(d) | (d <= 0)] = 0.0
+    return d
+
+
+# ---- image codecs of records ----
+
+
+def encode_rgb(rgb: np.ndarray, fmt: str = "png", quality: int = 95) -> bytes:
+    """(H, W, 3) uint8 RGB -> PNG or JPEG bytes."""
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    if fmt == "jpeg":
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    else:
+        ok, buf = cv2.imencode(".png", bgr)
+    assert ok
+    return buf.tobytes()
+
+
+def decode_rgb(data: bytes) -> np.ndarray:
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise MediaError("image bytes do not decode")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def encode_depth(depth_m: np.ndarray) -> bytes:
+    """(H, W) float32 metres -> 16-bit PNG millimetres (0 = unknown)."""
+    mm = np.nan_to_num(depth_m * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
+    ok, buf = cv2.imencode(".png", np.clip(np.rint(mm), 0, 65535).astype(np.uint16))
+    assert ok
+    return buf.tobytes()
+
+
+def decode_depth(data: bytes) -> np.ndarray:
+    """16-bit PNG millimetres -> (H, W) float32 metres."""
+    mm = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if mm is None or mm.dtype != np.uint16:
+        raise MediaError("depth bytes are not a 16-bit PNG")
+    return mm.astype(np.float32) / 1000.0
+
+
+def encode_mask(mask: np.ndarray) -> bytes:
+    """(H, W) bool -> 8-bit PNG 0/255."""
+    ok, buf = cv2.imencode(".png", np.where(mask, 255, 0).astype(np.uint8))
+    assert ok
+    return buf.tobytes()
+
+
+def decode_mask(data: bytes) -> np.ndarray:
+    """8-bit PNG -> (H, W) bool."""
+    m = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    if m is None:
+        raise MediaError("mask bytes do not decode")
+    return m > 127

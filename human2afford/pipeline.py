@@ -1,0 +1,51 @@
+"""``h2a run``: list clips, plan shards and stage keys, execute, finalise manifests, report."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+from tqdm import tqdm
+
+from human2afford.config import ConfigError, PipelineConfig
+from human2afford.dag import FINAL_STAGE, make_plan, validate_backends
+from human2afford.inputs import list_clips
+from human2afford.report import build_report
+from human2afford.storage import Storage, StorageOptions, is_s3, join
+from manifests import ManifestStore
+from workers import make_executor
+
+
+def _normalise(uri: str) -> str:
+    return uri.rstrip("/") if is_s3(uri) else os.path.abspath(uri)
+
+
+def run_pipeline(cfg: PipelineConfig, videos: str, out: str) -> dict:
+    """Run (or resume) the whole DAG over ``videos`` into ``out``; returns the run report."""
+    started = time.time()
+    validate_backends(cfg)
+    options = StorageOptions(s3_endpoint=cfg.run.s3_endpoint)
+    storage = Storage(options)
+    videos, out = _normalise(videos), _normalise(out)
+    try:
+        refs = list_clips(videos, storage)
+    except FileNotFoundError as e:
+        raise ConfigError(str(e)) from None
+    plan = make_plan(cfg, refs, out, videos, options)
+    storage.write_bytes(join(out, "config.json"), json.dumps({
+        "config_hash": cfg.config_hash(), "stage_keys": plan.keys,
+        "config": cfg.model_dump(mode="json", exclude={"run"})}, indent=1).encode())
+    executor = make_executor(cfg.run)
+    show = cfg.run.progress and sys.stderr.isatty()
+    try:
+        with tqdm(total=len(plan.shards), desc="shards", unit="shard", disable=not show) as bar:
+            entries = executor.execute(plan, bar.update)
+    finally:
+        executor.close()
+    manifest = ManifestStore(out, storage, FINAL_STAGE)
+    manifest.finalize(entries, {"videos": videos, "config_hash": cfg.config_hash(), "stage_keys": plan.keys,
+                                "clips": [r.clip_uri for r in plan.clip_refs]})
+    report = build_report(plan, entries, storage, wall_seconds=time.time() - started)
+    storage.write_bytes(join(out, "report.json"), json.dumps(report, indent=1).encode())
+    return report

@@ -1,0 +1,49 @@
+"""The run report (conventions: "Output: the run report") and the stage funnel."""
+from __future__ import annotations
+
+import pyarrow as pa
+
+from human2afford.dag import FINAL_STAGE, STAGES, Plan
+from human2afford.storage import Storage
+from manifests import ShardEntry
+
+
+def _concat(storage: Storage, uris: list[str], columns: list[str]) -> pa.Table:
+    tables = [storage.read_table(u).select(columns) for u in uris]
+    tables = [t for t in tables if t.num_rows]
+    return pa.concat_tables(tables) if tables else pa.table({c: pa.array([], pa.string()) for c in columns})
+
+
+def stage_funnel(entries: list[ShardEntry]) -> dict[str, dict]:
+    funnel = {s.name: {"in": 0, "out": 0, "rejected": 0, "seconds": 0.0} for s in STAGES}
+    for e in entries:
+        f = funnel[e.stage]
+        f["in"] += e.records_in
+        f["out"] += e.records_out
+        f["rejected"] += e.rejected
+        f["seconds"] = round(f["seconds"] + e.seconds, 3)
+    return funnel
+
+
+def build_report(plan: Plan, entries: list[ShardEntry], storage: Storage, wall_seconds: float) -> dict:
+    final = [e for e in entries if e.stage == FINAL_STAGE]
+    samples = _concat(storage, [e.data_uri for e in final], ["clip_uri"])
+    rejects = _concat(storage, [e.rejects_uri for e in entries], ["clip_uri", "stage", "reason"])
+    return {
+        "clips_total": len(plan.clip_refs),
+        "clips_with_samples": len(set(samples.column("clip_uri").to_pylist())),
+        "samples": samples.num_rows,
+        "rejected": rejects.to_pylist(),
+        "stages": stage_funnel(entries),
+        "config_hash_stages": plan.keys,
+        "wall_seconds": round(wall_seconds, 2),
+    }
+
+
+def format_funnel(report: dict) -> str:
+    lines = [f"{'stage':<10} {'in':>6} {'out':>6} {'rejected':>9} {'seconds':>9}"]
+    for name, f in report["stages"].items():
+        lines.append(f"{name:<10} {f['in']:>6} {f['out']:>6} {f['rejected']:>9} {f['seconds']:>9.2f}")
+    lines.append(f"clips: {report['clips_total']}  with samples: {report['clips_with_samples']}  "
+                 f"samples: {report['samples']}  rejected rows: {len(report['rejected'])}")
+    return "\n".join(lines)

@@ -1,0 +1,167 @@
+"""Local paths and ``s3://bucket/prefix`` behind one interface (pyarrow.fs).
+
+Writes are atomic: locally through a hidden temporary file and ``rename``; on S3 an object only
+becomes visible when its upload completes. Readers ignore names starting with ``.`` or ``_``.
+Credentials come from the standard AWS environment variables and never enter a URI, a log line or
+a record.
+"""
+from __future__ import annotations
+
+import os
+import posixpath
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from urllib.parse import urlparse
+
+import pyarrow as pa
+import pyarrow.fs as pafs
+import pyarrow.parquet as pq
+
+# pyarrow's AWS SDK otherwise sends checksum headers that some S3-compatible servers reject
+os.environ.setdefault("AWS_REQUEST_CHECKSUM_CALCULATION", "when_required")
+os.environ.setdefault("AWS_RESPONSE_CHECKSUM_VALIDATION", "when_required")
+
+
+def is_s3(uri: str) -> bool:
+    return uri.startswith("s3://")
+
+
+def join(base: str, *parts: str) -> str:
+    """Join URI/path parts with '/' (local paths are POSIX here)."""
+    return posixpath.join(base.rstrip("/") if base != "/" else base, *parts)
+
+
+@dataclass(frozen=True)
+class StorageOptions:
+    """How to reach storage; picklable so Ray workers can rebuild filesystems."""
+
+    s3_endpoint: str | None = None
+
+    def filesystem(self, uri: str) -> tuple[pafs.FileSystem, str]:
+        """Filesystem and in-filesystem path for ``uri``."""
+        if is_s3(uri):
+            return self._s3(), uri[len("s3://"):].rstrip("/")
+        return pafs.LocalFileSystem(), os.path.abspath(uri)
+
+    def _s3(self) -> pafs.S3FileSystem:
+        kwargs: dict = {"allow_bucket_creation": True, "region": os.environ.get("AWS_DEFAULT_REGION", "us-east-1")}
+        if self.s3_endpoint:
+            parsed = urlparse(self.s3_endpoint if "://" in self.s3_endpoint else f"http://{self.s3_endpoint}")
+            kwargs["endpoint_override"] = parsed.netloc
+            kwargs["scheme"] = parsed.scheme or "http"
+        return pafs.S3FileSystem(**kwargs)
+
+
+class Storage:
+    """Read/write/list under URIs with one set of options."""
+
+    def __init__(self, options: StorageOptions | None = None):
+        self.options = options or StorageOptions()
+
+    def fs(self, uri: str) -> tuple[pafs.FileSystem, str]:
+        return self.options.filesystem(uri)
+
+    def exists(self, uri: str) -> bool:
+        fs, path = self.fs(uri)
+        return fs.get_file_info(path).type != pafs.FileType.NotFound
+
+    def size(self, uri: str) -> int:
+        fs, path = self.fs(uri)
+        return fs.get_file_info(path).size or 0
+
+    def read_bytes(self, uri: str, limit: int | None = None) -> bytes:
+        """Whole file (or its first ``limit`` bytes)."""
+        fs, path = self.fs(uri)
+        with fs.open_input_stream(path) as f:
+            return f.read(limit) if limit is not None else f.read()
+
+    def open_input(self, uri: str):
+        """A seekable binary file object (for streaming decoders)."""
+        fs, path = self.fs(uri)
+        return fs.open_input_file(path)
+
+    def write_bytes(self, uri: str, data: bytes) -> None:
+        """Atomic write: readers see the old file, nothing, or the whole new file."""
+        fs, path = self.fs(uri)
+        parent = posixpath.dirname(path)
+        fs.create_dir(parent, recursive=True)
+        if isinstance(fs, pafs.LocalFileSystem):
+            tmp = posixpath.join(parent, f".tmp-{uuid.uuid4().hex}-{posixpath.basename(path)}")
+            with open(tmp, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        else:
+            with fs.open_output_stream(path) as f:
+                f.write(data)
+
+    def write_table(self, uri: str, table: pa.Table) -> None:
+        """A Parquet file, written atomically."""
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink, compression="zstd")
+        self.write_bytes(uri, sink.getvalue().to_pybytes())
+
+    def read_table(self, uri: str) -> pa.Table:
+        fs, path = self.fs(uri)
+        return pq.read_table(path, filesystem=fs)
+
+    def delete(self, uri: str) -> None:
+        fs, path = self.fs(uri)
+        try:
+            fs.delete_file(path)
+        except FileNotFoundError:
+            pass
+
+    def list_files(self, uri: str, suffix: str = "") -> list[str]:
+        """Visible files (no '.'/'_' prefixed names) under ``uri``, recursively, sorted URIs."""
+        fs, root = self.fs(uri)
+        if fs.get_file_info(root).type == pafs.FileType.NotFound:
+            return []
+        infos = fs.get_file_info(pafs.FileSelector(root, recursive=True))
+        out = []
+        for info in infos:
+            name = posixpath.basename(info.path)
+            if info.type != pafs.FileType.File or name.startswith((".", "_")) or not name.endswith(suffix):
+                continue
+            rel = posixpath.relpath(info.path, root)
+            out.append(join(uri, rel))
+        return sorted(out)
+
+
+def confined_join(root: str, base_dir: str, relative: str) -> str | None:
+    """``base_dir/relative`` if it stays inside ``root`` (no absolute paths, no ``..`` escape, and
+    locally no symlink leading out); ``None`` when it would leave the root."""
+    if not relative or relative.startswith(("/", "\\")) or "://" in relative or "\x00" in relative:
+        return None
+    if len(relative) >= 2 and relative[1] == ":":  # a Windows drive path
+        return None
+    joined = posixpath.normpath(join(base_dir, relative))
+    if is_s3(root):
+        inside = joined.startswith(root.rstrip("/") + "/")
+        return joined if inside else None
+    real_root = os.path.realpath(root)
+    real = os.path.realpath(joined)
+    return joined if real == real_root or real.startswith(real_root + os.sep) else None
+
+
+def local_path_escapes(root: str, path: str) -> bool:
+    """True when a local ``path`` (e.g. a symlink) resolves outside ``root``."""
+    real_root = os.path.realpath(root)
+    real = os.path.realpath(path)
+    return not (real == real_root or real.startswith(real_root + os.sep))
+
+
+def display_uri(uri: str) -> str:
+    """A URI safe to print: never credentials (user:secret@host forms are cut)."""
+    parsed = urlparse(uri)
+    if parsed.password or parsed.username:
+        return uri.replace(f"{parsed.username}:{parsed.password}@", "").replace(f"{parsed.username}@", "")
+    return uri
+
+
+def ensure_local_dir(path: str) -> Path:
+    p = Path(path)
+    p.mkdir(parents=True, exist_ok=True)
+    return p

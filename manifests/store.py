@@ -1,0 +1,105 @@
+"""Completion markers and resume.
+
+Layout under ``OUT/`` for a (stage, shard, key):
+
+- data     ``stages/<stage>/<shard>.<key>.parquet`` (the final stage: ``dataset/<shard>.<key>.parquet``)
+- rejects  ``rejects/<stage>/<shard>.<key>.parquet``
+- marker   ``manifests/<stage>/<shard>.<key>.json``
+
+Protocol: a job writes its data and rejects (each atomically), then the marker, last. A job is done
+exactly when its marker exists, so a run killed at any moment leaves either a complete job or one
+that is redone; a redone job rewrites identical files (ids and names are deterministic). At the end
+of a run, ``finalize`` removes dataset and reject files that the current plan does not name (left by
+an earlier config or input set) and writes ``manifests/run.json``, the index ``inspect`` reads.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+from pydantic import BaseModel
+
+from human2afford.storage import Storage, join
+
+
+class ShardEntry(BaseModel):
+    """The completion marker of one (stage, shard, key)."""
+
+    stage: str
+    shard_id: str
+    key: str
+    data_uri: str
+    rejects_uri: str
+    records_in: int
+    records_out: int
+    rejected: int
+    seconds: float
+    finished_at: float
+
+
+class ManifestStore:
+    def __init__(self, out_uri: str, storage: Storage, final_stage: str = "dataset"):
+        self.out = out_uri.rstrip("/")
+        self.storage = storage
+        self.final_stage = final_stage
+
+    # ---- paths ----
+    def data_uri(self, stage: str, shard_id: str, key: str) -> str:
+        if stage == self.final_stage:
+            return join(self.out, "dataset", f"{shard_id}.{key}.parquet")
+        return join(self.out, "stages", stage, f"{shard_id}.{key}.parquet")
+
+    def rejects_uri(self, stage: str, shard_id: str, key: str) -> str:
+        return join(self.out, "rejects", stage, f"{shard_id}.{key}.parquet")
+
+    def marker_uri(self, stage: str, shard_id: str, key: str) -> str:
+        return join(self.out, "manifests", stage, f"{shard_id}.{key}.json")
+
+    # ---- markers ----
+    def entry(self, stage: str, shard_id: str, key: str) -> ShardEntry | None:
+        """The marker if the job is complete (marker and data present), else None."""
+        uri = self.marker_uri(stage, shard_id, key)
+        if not self.storage.exists(uri):
+            return None
+        try:
+            entry = ShardEntry.model_validate_json(self.storage.read_bytes(uri))
+        except ValueError:
+            return None  # unreadable marker: redo the job
+        if not (self.storage.exists(entry.data_uri) and self.storage.exists(entry.rejects_uri)):
+            return None
+        return entry
+
+    def mark_done(self, entry: ShardEntry) -> None:
+        """Write the marker; call only after the data and rejects are written."""
+        self.storage.write_bytes(self.marker_uri(entry.stage, entry.shard_id, entry.key),
+                                 entry.model_dump_json(indent=1).encode())
+
+    def new_entry(self, stage: str, shard_id: str, key: str, records_in: int, records_out: int,
+                  rejected: int, seconds: float) -> ShardEntry:
+        return ShardEntry(stage=stage, shard_id=shard_id, key=key, data_uri=self.data_uri(stage, shard_id, key),
+                          rejects_uri=self.rejects_uri(stage, shard_id, key), records_in=records_in,
+                          records_out=records_out, rejected=rejected, seconds=round(seconds, 4),
+                          finished_at=time.time())
+
+    # ---- the run index ----
+    def finalize(self, entries: list[ShardEntry], run_info: dict) -> None:
+        """Drop dataset/reject files the current plan does not name, then write ``run.json``."""
+        current = {e.data_uri for e in entries} | {e.rejects_uri for e in entries}
+        for folder in ("dataset", "rejects"):
+            for uri in self.storage.list_files(join(self.out, folder), suffix=".parquet"):
+                if uri not in current:
+                    self.storage.delete(uri)
+        index = dict(run_info, entries=[e.model_dump() for e in entries])
+        self.storage.write_bytes(self.run_index_uri(), json.dumps(index, indent=1).encode())
+
+    def run_index_uri(self) -> str:
+        return join(self.out, "manifests", "run.json")
+
+    def read_run_index(self) -> dict | None:
+        uri = self.run_index_uri()
+        return json.loads(self.storage.read_bytes(uri)) if self.storage.exists(uri) else None
+
+    def dataset_files(self) -> list[str]:
+        return self.storage.list_files(join(self.out, "dataset"), suffix=".parquet")
+
+

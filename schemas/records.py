@@ -1,0 +1,213 @@
+"""The records that flow through the DAG.
+
+Each stage's output extends its input record (so a record carries everything its downstream
+stages need, and every Parquet shard is self-describing). Units follow
+``shared/spec/conventions.md``: metres in the camera frame (OpenCV axes), pixels (u, v), joints in
+MediaPipe order, quaternions (w, x, y, z) with w >= 0, images as PNG bytes.
+"""
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from schemas.arrow import F32List, Float32, Int32, Record
+
+FINGER_PAIRS = ("thumb-index", "thumb-middle", "index-middle")
+FingerPair = Literal["thumb-index", "thumb-middle", "index-middle"]
+HandSide = Literal["left", "right"]
+
+
+def _finite(values: list[float], n: int | None, what: str) -> list[float]:
+    if n is not None and len(values) != n:
+        raise ValueError(f"{what}: expected {n} values, got {len(values)}")
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{what}: non-finite value")
+    return values
+
+
+class HandAnnotation(BaseModel):
+    """Given hand joints of one frame: ``joints_cam`` 21x3 metres flattened row-major (63),
+    ``joints_uv`` 21x2 pixels flattened (42)."""
+
+    model_config = ConfigDict(extra="forbid")
+    frame: Int32 = Field(ge=0)
+    side: HandSide
+    joints_cam: F32List
+    joints_uv: F32List
+
+    @field_validator("joints_cam")
+    @classmethod
+    def _cam(cls, v: list[float]) -> list[float]:
+        return _finite(v, 63, "joints_cam (21x3)")
+
+    @field_validator("joints_uv")
+    @classmethod
+    def _uv(cls, v: list[float]) -> list[float]:
+        return _finite(v, 42, "joints_uv (21x2)")
+
+
+class ClipRecord(Record):
+    """One input clip after ingest: where it is, what it is, and its validated sidecar."""
+
+    clip_id: str
+    clip_uri: str
+    source: str = "human"
+    num_frames: Int32 = Field(ge=2)
+    width: Int32 = Field(gt=0)
+    height: Int32 = Field(gt=0)
+    fps: float = Field(gt=0)
+    fx: Float32 | None = None
+    fy: Float32 | None = None
+    cx: Float32 | None = None
+    cy: Float32 | None = None
+    instruction: str = ""
+    action: str | None = None
+    object_category: str | None = None
+    depth_uri: str | None = None
+    hands: list[HandAnnotation] = Field(default_factory=list)
+
+
+class KeyframeRecord(ClipRecord):
+    """One contact event: pre-contact frame I_p and contact frame I_c (RGB as PNG)."""
+
+    event_id: str
+    event_index: Int32
+    hand_side: HandSide
+    pre_contact_frame: Int32 = Field(ge=0)
+    contact_frame: Int32 = Field(ge=0)
+    rgb_p: bytes
+    rgb_c: bytes
+    keyframe_source: str
+
+
+class DepthRecord(KeyframeRecord):
+    """Metric depth of I_p and I_c: 16-bit PNG, millimetres, 0 = unknown."""
+
+    depth_p: bytes
+    depth_c: bytes
+    depth_source: str
+
+
+class MaskRecord(DepthRecord):
+    """The grasped object's mask in I_p: 8-bit PNG, 0/255."""
+
+    mask_p: bytes
+    mask_source: str
+
+
+class HandRecord(MaskRecord):
+    """The hand at I_c (and at I_p where seen): joints as in :class:`HandAnnotation`."""
+
+    joints_cam_c: F32List
+    joints_uv_c: F32List
+    joints_cam_p: F32List | None = None
+    joints_uv_p: F32List | None = None
+    hand_source: str
+
+
+class PoseRecord(HandRecord):
+    """Gripper pose from the hand: R_cam_from_gripper as (w, x, y, z), origin at the grasp centre."""
+
+    finger_pair: FingerPair
+    grasp_centre_cam: F32List
+    palm_normal_cam: F32List
+    quat_wxyz: F32List
+    pose_source: str
+
+
+class TrackRecord(PoseRecord):
+    """Object points sampled in I_p (N x 2 flattened, pixels) and where they are in I_c."""
+
+    track_points_p: F32List
+    track_points_c: F32List
+    track_occluded: list[bool]
+    track_source: str
+
+
+class ContactRecord(TrackRecord):
+    """GMM contact point in I_p and its back-projection (metres, camera frame of I_p)."""
+
+    contact_uv: F32List
+    contact_xyz: F32List
+    gmm_components: Int32
+    contact_support: Int32
+
+
+class TrainingSample(Record):
+    """A row of the final dataset (``OUT/dataset/``), per the conventions' column table."""
+
+    sample_id: str
+    source: str
+    clip_uri: str
+    pre_contact_frame: Int32
+    contact_frame: Int32
+    instruction: str
+    action: str | None
+    object_category: str | None
+    width: Int32
+    height: Int32
+    rgb: bytes
+    depth: bytes
+    mask: bytes
+    fx: Float32
+    fy: Float32
+    cx: Float32
+    cy: Float32
+    contact_uv: F32List
+    contact_xyz: F32List
+    contact_quat_wxyz: F32List
+    finger_pair: FingerPair
+    hand_side: HandSide
+    depth_source: str
+    mask_source: str
+    hand_source: str
+    track_source: str
+    keyframe_source: str
+    clip_id: str
+    event_index: Int32
+    grasp_centre_cam: F32List
+    gmm_components: Int32
+    contact_support: Int32
+
+    @field_validator("contact_uv")
+    @classmethod
+    def _uv(cls, v: list[float]) -> list[float]:
+        return _finite(v, 2, "contact_uv")
+
+    @field_validator("contact_xyz")
+    @classmethod
+    def _xyz(cls, v: list[float]) -> list[float]:
+        return _finite(v, 3, "contact_xyz")
+
+    @field_validator("contact_quat_wxyz")
+    @classmethod
+    def _quat(cls, v: list[float]) -> list[float]:
+        _finite(v, 4, "contact_quat_wxyz")
+        norm = math.sqrt(sum(c * c for c in v))
+        if abs(norm - 1.0) > 1e-3 or v[0] < 0:
+            raise ValueError("contact_quat_wxyz must be unit norm with w >= 0")
+        return v
+
+
+class RejectRecord(Record):
+    """A clip or event that a stage could not turn into output, with the reason."""
+
+    clip_id: str
+    clip_uri: str
+    stage: str
+    reason: str
+    event_id: str | None = None
+    detail: str | None = None
+
+
+class ClipRef(Record):
+    """One file found under ``--videos``: the input of ingest. ``listing_issue`` is set when the
+    file must not be read at all (a symlink leaving the input root, a non-UTF-8 name)."""
+
+    clip_uri: str
+    input_root: str
+    size: int
+    mtime_ns: int
+    listing_issue: str | None = None

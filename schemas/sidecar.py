@@ -1,0 +1,64 @@
+"""The optional sidecar ``NAME.json`` beside a clip (conventions: "Input"). Every key is optional."""
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+
+class Intrinsics(BaseModel):
+    model_config = ConfigDict(extra="ignore")
+    fx: float = Field(gt=0)
+    fy: float = Field(gt=0)
+    cx: float
+    cy: float
+
+    @field_validator("fx", "fy", "cx", "cy")
+    @classmethod
+    def _finite(cls, v: float) -> float:
+        if not math.isfinite(v):
+            raise ValueError("must be finite")
+        return v
+
+
+class SidecarHand(BaseModel):
+    model_config = ConfigDict(extra="ignore")
+    frame: int = Field(ge=0)
+    side: str
+    joints_cam: list[list[float]]
+    joints_uv: list[list[float]]
+
+    @field_validator("side")
+    @classmethod
+    def _side(cls, v: str) -> str:
+        if v not in ("left", "right"):
+            raise ValueError("side must be 'left' or 'right'")
+        return v
+
+    @field_validator("joints_cam")
+    @classmethod
+    def _cam(cls, v: list[list[float]]) -> list[list[float]]:
+        return _joints(v, 3)
+
+    @field_validator("joints_uv")
+    @classmethod
+    def _uv(cls, v: list[list[float]]) -> list[list[float]]:
+        return _joints(v, 2)
+
+
+def _joints(rows: list[list[float]], dim: int) -> list[list[float]]:
+    if len(rows) != 21 or any(len(r) != dim for r in rows):
+        raise ValueError(f"expected 21 joints of {dim} values, got {len(rows)} rows")
+    if not all(math.isfinite(x) for r in rows for x in r):
+        raise ValueError("joints contain NaN or inf")
+    return rows
+
+
+class Sidecar(BaseModel):
+    model_config = ConfigDict(extra="ignore")
+    intrinsics: Intrinsics | None = None
+    instruction: str | None = None
+    action: str | None = None
+    object: str | None = None
+    depth: str | None = None
+    hands: list[SidecarHand] = Field(default_factory=list)

@@ -1,0 +1,1 @@
+"""One module per stage; each declares its config, its backend registry and its Stage class."""

@@ -1,0 +1,162 @@
+"""The stage contract.
+
+A stage has a name, its resources, a typed config, a ``setup()`` that loads models once, and a batch
+function from input records to output records or reject records. The work itself is done by a
+backend chosen by name from the stage's registry (``auto`` picks, per record, the first registered
+backend that can handle it). Stages never import Ray: ``workers/`` maps them onto Ray tasks.
+"""
+from __future__ import annotations
+
+import traceback
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import ClassVar, Generic, TypeVar
+
+from human2afford.config import ConfigError, StageConfig
+from human2afford.storage import Storage
+from schemas import RejectRecord
+from schemas.arrow import Record
+
+In = TypeVar("In", bound=Record)
+Out = TypeVar("Out", bound=Record)
+
+
+class Reject(Exception):
+    """Raised by a backend for an input it cannot turn into output; ``reason`` is user-facing."""
+
+    def __init__(self, reason: str, detail: str | None = None):
+        super().__init__(reason)
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass(frozen=True)
+class Resources:
+    """What one task or actor of the stage needs (Ray scheduling hints)."""
+
+    num_cpus: float = 1.0
+    num_gpus: float = 0.0
+
+
+@dataclass
+class StageContext:
+    """What a stage may reach: storage (with its options) and the input root for confinement."""
+
+    storage: Storage
+    input_root: str
+    chain_key: str = ""  # hash of this stage's config and every upstream stage's
+
+
+class Backend(ABC, Generic[In, Out]):
+    """One way of doing a stage's work. Subclasses register with ``@REGISTRY.register(name)``."""
+
+    name: ClassVar[str] = ""
+
+    def __init__(self, config: StageConfig, context: StageContext):
+        self.config = config
+        self.context = context
+
+    def setup(self) -> None:
+        """Load models or other heavy state; called once per process before any record."""
+
+    def unsupported(self, record: In) -> str | None:
+        """Why this backend cannot handle ``record`` (``None``: it can). ``auto`` picks the first
+        backend that can; the reasons of all others make the reject message."""
+        return None
+
+    @abstractmethod
+    def process(self, record: In) -> list[Out]:
+        """Output records for one input record; raise :class:`Reject` to reject it."""
+
+
+class Registry:
+    """Backends of one stage by name; an unknown name lists the known ones."""
+
+    def __init__(self, stage: str):
+        self.stage = stage
+        self._backends: dict[str, type[Backend]] = {}
+
+    def register(self, name: str):
+        def decorate(cls: type[Backend]) -> type[Backend]:
+            if name in self._backends:
+                raise ValueError(f"{self.stage} backend {name!r} registered twice")
+            cls.name = name
+            self._backends[name] = cls
+            return cls
+        return decorate
+
+    def names(self) -> list[str]:
+        return list(self._backends)
+
+    def get(self, name: str) -> type[Backend]:
+        try:
+            return self._backends[name]
+        except KeyError:
+            known = ", ".join(["auto", *self._backends])
+            raise ConfigError(f"unknown {self.stage} backend {name!r}; known: {known}") from None
+
+
+@dataclass
+class StageResult:
+    outputs: list[Record] = field(default_factory=list)
+    rejects: list[RejectRecord] = field(default_factory=list)
+
+
+class Stage(ABC):
+    """A DAG node. Subclasses set the class attributes; most need no methods of their own."""
+
+    name: ClassVar[str]
+    version: ClassVar[str] = "1"  # bump when a change alters results, so resume recomputes
+    config_model: ClassVar[type[StageConfig]]
+    input_model: ClassVar[type[Record]]
+    output_model: ClassVar[type[Record]]
+    registry: ClassVar[Registry]
+    resources: ClassVar[Resources] = Resources()
+
+    def __init__(self, config: StageConfig, context: StageContext):
+        self.config = config
+        self.context = context
+        names = self.registry.names() if config.backend == "auto" else [config.backend]
+        self.backends = [self.registry.get(n)(config, context) for n in names]
+
+    @classmethod
+    def validate_config(cls, config: StageConfig) -> None:
+        """Fail early (exit 2) on an unknown backend name."""
+        if config.backend != "auto":
+            cls.registry.get(config.backend)
+
+    def setup(self) -> None:
+        for backend in self.backends:
+            backend.setup()
+
+    def pick_backend(self, record: Record) -> Backend:
+        reasons = []
+        for backend in self.backends:
+            why = backend.unsupported(record)
+            if why is None:
+                return backend
+            reasons.append(f"{backend.name}: {why}")
+        raise Reject(f"no {self.name} backend for this clip ({'; '.join(reasons)})")
+
+    def process_batch(self, records: list[Record]) -> StageResult:
+        """Run every record; one record's failure becomes its reject row, never the shard's."""
+        result = StageResult()
+        for record in records:
+            try:
+                result.outputs.extend(self.pick_backend(record).process(record))
+            except Reject as r:
+                result.rejects.append(self.reject(record, r.reason, r.detail))
+            except Exception as e:  # a bug or a hostile input nobody foresaw: keep going, keep the evidence
+                detail = "".join(traceback.format_exception_only(type(e), e)).strip()[:500]
+                result.rejects.append(self.reject(record, f"internal error in {self.name}: {type(e).__name__}", detail))
+        return result
+
+    def reject(self, record: Record, reason: str, detail: str | None = None) -> RejectRecord:
+        return RejectRecord(
+            clip_id=getattr(record, "clip_id", ""),
+            clip_uri=getattr(record, "clip_uri", ""),
+            event_id=getattr(record, "event_id", None),
+            stage=self.name,
+            reason=reason,
+            detail=detail,
+        )

@@ -1,0 +1,80 @@
+"""Helpers the stages share: intrinsics, sidecar hands by frame, frame and depth access."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from human2afford.media import MediaError, iter_depth, iter_frames
+from schemas import ClipRecord, HandAnnotation
+from stages.base import Reject, StageContext
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return self.fx, self.fy, self.cx, self.cy
+
+
+def intrinsics(record: ClipRecord) -> Intrinsics:
+    if record.fx is None or record.fy is None or record.cx is None or record.cy is None:
+        raise Reject("no camera intrinsics (sidecar 'intrinsics' missing)")
+    return Intrinsics(record.fx, record.fy, record.cx, record.cy)
+
+
+@dataclass(frozen=True)
+class Hand:
+    """One hand in one frame: joints_cam (21, 3) metres, joints_uv (21, 2) pixels."""
+
+    frame: int
+    side: str
+    joints_cam: np.ndarray
+    joints_uv: np.ndarray
+
+
+def to_hand(a: HandAnnotation) -> Hand:
+    return Hand(a.frame, a.side, np.asarray(a.joints_cam, np.float64).reshape(21, 3),
+                np.asarray(a.joints_uv, np.float64).reshape(21, 2))
+
+
+def hands_by_frame(record: ClipRecord, side: str | None = None) -> dict[int, Hand]:
+    """Sidecar hands keyed by frame (one side; the first listed when ``side`` is None)."""
+    out: dict[int, Hand] = {}
+    for a in record.hands:
+        if (side is None or a.side == side) and a.frame not in out:
+            out[a.frame] = to_hand(a)
+    return out
+
+
+def iter_depth_frames(context: StageContext, record: ClipRecord, frames) -> Iterator[tuple[int, np.ndarray]]:
+    """Sidecar depth frames, (H, W) float32 metres, streamed."""
+    if record.depth_uri is None:
+        raise Reject("no depth (sidecar 'depth' missing)")
+    try:
+        with context.storage.open_input(record.depth_uri) as f:
+            yield from iter_depth(f, frames)
+    except MediaError as e:
+        raise Reject(f"sidecar depth: {e}") from None
+
+
+def read_depth_frames(context: StageContext, record: ClipRecord, frames) -> dict[int, np.ndarray]:
+    return dict(iter_depth_frames(context, record, frames))
+
+
+def iter_rgb_frames(context: StageContext, record: ClipRecord, frames) -> Iterator[tuple[int, np.ndarray]]:
+    """Video frames (H, W, 3) uint8 RGB, decoded streaming."""
+    try:
+        with context.storage.open_input(record.clip_uri) as f:
+            yield from iter_frames(f, frames)
+    except MediaError as e:
+        raise Reject(f"video: {e}") from None
+
+
+def read_rgb_frames(context: StageContext, record: ClipRecord, frames) -> dict[int, np.ndarray]:
+    return dict(iter_rgb_frames(context, record, frames))

@@ -1,0 +1,167 @@
+"""The grasped object's mask in I_p.
+
+``depth-grabcut`` (classical, offline): fit the support plane to I_p's depth by RANSAC, keep what
+stands above it, cut at depth discontinuities, take the connected region that the hand's grasp at
+I_c encloses (projected into I_p: the camera is taken as static between I_p and I_c, as in the
+paper), and let GrabCut on colour decide only the pixels whose depth is unknown. The hand, seen in
+I_p, is always excluded. (GroundingDINO + SAM2 registers here as a further backend.)
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from human2afford.config import MaskConfig
+from human2afford.geometry import TIPS, depth_to_points, hand_mask, project
+from human2afford.media import decode_depth, decode_rgb, encode_mask
+from schemas import DepthRecord, MaskRecord
+from stages.base import Backend, Registry, Reject, Stage
+from stages.common import Intrinsics, hands_by_frame, intrinsics
+
+REGISTRY = Registry("mask")
+
+
+def fit_support_plane(points: np.ndarray, inlier_m: float, iters: int, rng: np.random.Generator) -> np.ndarray:
+    """RANSAC plane over (N, 3) points -> (4,) [n, d] with n . x + d = height above the plane,
+    oriented so that the camera (origin) is on the positive side."""
+    best, best_count = None, -1
+    n_pts = len(points)
+    for _ in range(iters):
+        a, b, c = points[rng.choice(n_pts, 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        norm = np.linalg.norm(n)
+        if norm < 1e-9:
+            continue
+        n = n / norm
+        d = -float(n @ a)
+        count = int(np.count_nonzero(np.abs(points @ n + d) < inlier_m))
+        if count > best_count:
+            best, best_count = np.append(n, d), count
+    if best is None:
+        raise Reject("mask: no support plane found in the depth")
+    inliers = points[np.abs(points @ best[:3] + best[3]) < inlier_m]
+    centroid = inliers.mean(axis=0)  # refine by least squares on the inliers
+    n = np.linalg.svd(inliers - centroid)[2][-1]
+    plane = np.append(n, -float(n @ centroid))
+    return plane if plane[3] > 0 else -plane
+
+
+def depth_edges(depth: np.ndarray, jump_m: float) -> np.ndarray:
+    """(H, W) bool: pixels next to a depth jump larger than ``jump_m`` (or 3 % of the depth)."""
+    edges = np.zeros(depth.shape, bool)
+    for axis in (0, 1):
+        diff = np.abs(np.diff(depth, axis=axis))
+        limit = np.maximum(jump_m, 0.03 * np.minimum(np.take(depth, range(depth.shape[axis] - 1), axis),
+                                                       np.take(depth, range(1, depth.shape[axis]), axis)))
+        jump = diff > limit
+        if axis == 0:
+            edges[:-1] |= jump
+            edges[1:] |= jump
+        else:
+            edges[:, :-1] |= jump
+            edges[:, 1:] |= jump
+    return edges
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """Fill enclosed holes of a (H, W) bool mask."""
+    m = mask.astype(np.uint8)
+    padded = np.pad(m, 1)
+    flood = padded.copy()
+    cv2.floodFill(flood, None, (0, 0), 1)
+    holes = flood[1:-1, 1:-1] == 0
+    return mask | holes
+
+
+@REGISTRY.register("depth-grabcut")
+class DepthGrabCutMask(Backend):
+    config: MaskConfig
+
+    def process(self, record: DepthRecord) -> list[MaskRecord]:
+        k = intrinsics(record)
+        depth = decode_depth(record.depth_p)
+        shape = depth.shape
+        hand_p = self._hand_pixels(record, k, record.pre_contact_frame, shape)
+        height = self._height_above_support(depth, hand_p, k)
+        valid = depth > 0
+        candidate = valid & ~hand_p & (height > self.config.min_height_m) & ~depth_edges(depth, self.config.edge_jump_m)
+        region = self._grasped_region(candidate, record, k)
+        region = self._refine(region, depth, height, hand_p, decode_rgb(record.rgb_p))
+        return [MaskRecord(**record.model_dump(), mask_p=encode_mask(region), mask_source=self.name)]
+
+    def _hand_pixels(self, record: DepthRecord, k: Intrinsics, frame: int, shape) -> np.ndarray:
+        hand = hands_by_frame(record, record.hand_side).get(frame)
+        if hand is None:
+            return np.zeros(shape, bool)
+        return hand_mask(hand.joints_uv, hand.joints_cam, shape, k.fx, margin_px=3)
+
+    def _height_above_support(self, depth: np.ndarray, hand_p: np.ndarray, k: Intrinsics) -> np.ndarray:
+        points = depth_to_points(depth, *k.as_tuple())
+        usable = (depth > 0) & ~hand_p
+        if usable.sum() < 100:
+            raise Reject("mask: too little valid depth in the pre-contact frame")
+        rng = np.random.default_rng(self.config.seed)
+        sample = points[usable]
+        sample = sample[rng.choice(len(sample), min(len(sample), 4000), replace=False)]
+        plane = fit_support_plane(sample, self.config.plane_inlier_m, self.config.ransac_iters, rng)
+        height = points @ plane[:3] + plane[3]
+        height[depth <= 0] = 0.0
+        return height
+
+    def _grasped_region(self, candidate: np.ndarray, record: DepthRecord, k: Intrinsics) -> np.ndarray:
+        """The connected candidate region that the thumb/index/middle tips at I_c enclose."""
+        hand_c = hands_by_frame(record, record.hand_side).get(record.contact_frame)
+        if hand_c is None:
+            raise Reject("mask: no hand at the contact frame to locate the grasped object")
+        tips_uv = project(hand_c.joints_cam[list(TIPS.values())], *k.as_tuple())
+        grasp = np.zeros(candidate.shape, np.uint8)
+        cv2.fillConvexPoly(grasp, cv2.convexHull(np.rint(tips_uv).astype(np.int32)), 1)
+        r = max(2, int(round(k.fx * self.config.seed_radius_m / max(hand_c.joints_cam[4, 2], 0.05))))
+        grasp = cv2.dilate(grasp, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
+        count, labels = cv2.connectedComponents(candidate.astype(np.uint8), connectivity=4)
+        overlap = np.bincount(labels[grasp & candidate], minlength=count)
+        overlap[0] = 0
+        if overlap.max() == 0:
+            raise Reject("mask: no object above the support surface between the grasping fingertips")
+        return labels == int(np.argmax(overlap))
+
+    def _refine(self, region: np.ndarray, depth: np.ndarray, height: np.ndarray, hand_p: np.ndarray,
+                rgb: np.ndarray) -> np.ndarray:
+        """Close small gaps, then let colour (GrabCut) decide the pixels without depth."""
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+        region = cv2.morphologyEx(region.astype(np.uint8), cv2.MORPH_CLOSE, kernel).astype(bool)
+        region = fill_holes(region) & ~hand_p
+        support = (depth > 0) & (height <= self.config.min_height_m)
+        if self.config.grabcut_iters > 0:
+            region = region | (self._grabcut(region, support, hand_p, rgb) & (depth <= 0))
+        return region & ~hand_p & ~support
+
+    def _grabcut(self, region: np.ndarray, support: np.ndarray, hand_p: np.ndarray, rgb: np.ndarray) -> np.ndarray:
+        ys, xs = np.nonzero(region)
+        if len(ys) < 20:
+            return region
+        m = 20
+        y0, y1 = max(0, ys.min() - m), min(region.shape[0], ys.max() + m + 1)
+        x0, x1 = max(0, xs.min() - m), min(region.shape[1], xs.max() + m + 1)
+        roi = region[y0:y1, x0:x1]
+        gc = np.full(roi.shape, cv2.GC_PR_BGD, np.uint8)
+        gc[cv2.dilate(roi.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)] = cv2.GC_PR_FGD
+        gc[cv2.erode(roi.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)] = cv2.GC_FGD
+        gc[support[y0:y1, x0:x1] | hand_p[y0:y1, x0:x1]] = cv2.GC_BGD
+        bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
+        bgr = np.ascontiguousarray(rgb[y0:y1, x0:x1, ::-1])
+        try:
+            cv2.grabCut(bgr, gc, None, bgd, fgd, self.config.grabcut_iters, cv2.GC_INIT_WITH_MASK)
+        except cv2.error:
+            return region  # degenerate colour model (e.g. a flat patch): keep the depth region
+        out = np.zeros(region.shape, bool)
+        out[y0:y1, x0:x1] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+        return out
+
+
+class MaskStage(Stage):
+    name = "mask"
+    config_model = MaskConfig
+    input_model = DepthRecord
+    output_model = MaskRecord
+    registry = REGISTRY

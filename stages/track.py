@@ -1,0 +1,114 @@
+"""Track object points from I_p to I_c.
+
+``lk``: points sampled on the object in I_p (corners first, then a grid) are followed frame by frame
+with pyramidal Lucas-Kanade and a forward-backward check. Points that fail the check, or that the
+hand covers in the new frame, follow a motion model instead: a homography (or, with few points, a
+partial affine) fitted to the points that are still seen. (CoTracker / SpaTracker register here as
+further backends.)
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from human2afford.config import TrackConfig
+from human2afford.geometry import hand_mask
+from human2afford.media import decode_mask
+from schemas import PoseRecord, TrackRecord
+from stages.base import Backend, Registry, Reject, Stage
+from stages.common import hands_by_frame, intrinsics, iter_rgb_frames
+
+REGISTRY = Registry("track")
+
+
+def sample_object_points(gray: np.ndarray, mask: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Up to ``n`` (N, 2) float32 pixels inside ``mask``: good corners, topped up with a grid."""
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8))
+    if inner.sum() < 4:
+        inner = mask.astype(np.uint8)
+    corners = cv2.goodFeaturesToTrack(gray, maxCorners=n // 2, qualityLevel=0.01, minDistance=3, mask=inner)
+    pts = corners.reshape(-1, 2) if corners is not None else np.zeros((0, 2), np.float32)
+    ys, xs = np.nonzero(inner)
+    need = n - len(pts)
+    if need > 0 and len(xs):
+        pick = rng.choice(len(xs), min(need, len(xs)), replace=False)
+        pts = np.vstack([pts, np.stack([xs[pick], ys[pick]], axis=1)])
+    return pts.astype(np.float32)
+
+
+def fit_motion(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """3x3 transform mapping src -> dst (N, 2): homography with >= 8 points, else partial affine,
+    else identity."""
+    if len(src) >= 8:
+        h, _ = cv2.findHomography(src, dst, cv2.RANSAC, 2.0)
+        if h is not None:
+            return h
+    if len(src) >= 3:
+        a, _ = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=2.0)
+        if a is not None:
+            return np.vstack([a, [0, 0, 1]])
+    return np.eye(3)
+
+
+def apply_motion(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return cv2.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), h).reshape(-1, 2).astype(np.float32)
+
+
+@REGISTRY.register("lk")
+class LucasKanadeTrack(Backend):
+    config: TrackConfig
+
+    def process(self, record: PoseRecord) -> list[TrackRecord]:
+        cfg = self.config
+        k = intrinsics(record)
+        p, c = record.pre_contact_frame, record.contact_frame
+        if c - p > cfg.max_frames_chained:
+            raise Reject(f"track: {c - p} frames between I_p and I_c; at most {cfg.max_frames_chained} tracked")
+        hands = hands_by_frame(record, record.hand_side)
+        lk = dict(winSize=(cfg.win_px, cfg.win_px), maxLevel=cfg.pyramid_levels,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+        frames = iter_rgb_frames(self.context, record, range(p, c + 1))
+        _, first = next(frames)
+        prev = cv2.cvtColor(first, cv2.COLOR_RGB2GRAY)
+        start = sample_object_points(prev, decode_mask(record.mask_p), cfg.num_points, np.random.default_rng(cfg.seed))
+        if len(start) == 0:
+            raise Reject("track: no object points to track (empty mask)")
+        pts = start.copy()
+        occluded = np.zeros(len(pts), bool)
+        for f, rgb in frames:
+            gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+            hand = hands.get(f)
+            covered = (hand_mask(hand.joints_uv, hand.joints_cam, gray.shape, k.fx, margin_px=2)
+                       if hand is not None else np.zeros(gray.shape, bool))
+            pts, occluded = self._step(prev, gray, pts, covered, lk)
+            prev = gray
+        return [TrackRecord(**record.model_dump(), track_points_p=start.ravel().tolist(),
+                            track_points_c=pts.ravel().tolist(), track_occluded=occluded.tolist(),
+                            track_source=self.name)]
+
+    def _step(self, prev: np.ndarray, gray: np.ndarray, pts: np.ndarray, covered: np.ndarray, lk: dict):
+        """One frame: LK where the forward-backward check passes and the hand does not cover the
+        point; the fitted motion model elsewhere. Returns new (N, 2) points and (N,) occluded."""
+        nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev, gray, pts.reshape(-1, 1, 2), None, **lk)
+        back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray, prev, nxt, None, **lk)
+        nxt, back = nxt.reshape(-1, 2), back.reshape(-1, 2)
+        fb = np.linalg.norm(back - pts, axis=1)
+        good = (st.ravel() == 1) & (st_b.ravel() == 1) & (fb < self.config.fb_max_px)
+        h, w = gray.shape
+        iu = np.clip(np.rint(nxt[:, 0]).astype(int), 0, w - 1)
+        iv = np.clip(np.rint(nxt[:, 1]).astype(int), 0, h - 1)
+        ipu = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
+        ipv = np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
+        occluded = covered[iv, iu] | covered[ipv, ipu]
+        seen = good & ~occluded
+        motion = fit_motion(pts[seen], nxt[seen])
+        out = np.where(seen[:, None], nxt, apply_motion(motion, pts))
+        return out.astype(np.float32), ~seen
+
+
+class TrackStage(Stage):
+    name = "track"
+    config_model = TrackConfig
+    input_model = PoseRecord
+    output_model = TrackRecord
+    registry = REGISTRY

@@ -1,0 +1,55 @@
+"""Run one (stage, shard) job: skip it if its marker exists, else read the input, run the stage,
+write data and rejects, and write the marker last. Shared by every executor."""
+from __future__ import annotations
+
+import time
+
+from human2afford.dag import STAGE_BY_NAME, StageJob
+from human2afford.storage import Storage
+from manifests import ManifestStore, ShardEntry
+from schemas import RejectRecord
+from stages.base import Stage, StageContext
+
+# stage instances per process, so setup() (model loading) happens once per worker
+_STAGE_CACHE: dict[tuple[str, str], Stage] = {}
+
+
+def _stage_for(job: StageJob, storage: Storage) -> Stage:
+    cache_key = (job.stage, job.key)
+    if cache_key not in _STAGE_CACHE:
+        cls = STAGE_BY_NAME[job.stage]
+        config = cls.config_model.model_validate(job.config)
+        stage = cls(config, StageContext(storage=storage, input_root=job.input_root, chain_key=job.key))
+        stage.setup()
+        _STAGE_CACHE[cache_key] = stage
+    return _STAGE_CACHE[cache_key]
+
+
+def _inputs(job: StageJob, manifest: ManifestStore, stage: Stage) -> list:
+    if job.upstream is None:
+        return list(job.shard.refs)
+    up_stage, up_key = job.upstream
+    entry = manifest.entry(up_stage, job.shard.shard_id, up_key)
+    if entry is None:
+        raise RuntimeError(f"{job.stage}: upstream {up_stage} of shard {job.shard.shard_id} is not complete")
+    return stage.input_model.from_table(manifest.storage.read_table(entry.data_uri))
+
+
+def run_job(job: StageJob, *_upstream_done: object) -> ShardEntry:
+    """Idempotent: returns the marker, computing the job only when none exists."""
+    storage = Storage(job.storage)
+    manifest = ManifestStore(job.out_uri, storage)
+    done = manifest.entry(job.stage, job.shard.shard_id, job.key)
+    if done is not None:
+        return done
+    stage = _stage_for(job, storage)
+    started = time.perf_counter()
+    records = _inputs(job, manifest, stage)
+    result = stage.process_batch(records)
+    seconds = time.perf_counter() - started
+    entry = manifest.new_entry(job.stage, job.shard.shard_id, job.key, len(records), len(result.outputs),
+                               len(result.rejects), seconds)
+    storage.write_table(entry.data_uri, stage.output_model.to_table(result.outputs))
+    storage.write_table(entry.rejects_uri, RejectRecord.to_table(result.rejects))
+    manifest.mark_done(entry)
+    return entry
