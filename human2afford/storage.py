@@ -45,7 +45,8 @@ class StorageOptions:
         return pafs.LocalFileSystem(), os.path.abspath(uri)
 
     def _s3(self) -> pafs.S3FileSystem:
-        kwargs: dict = {"allow_bucket_creation": True, "region": os.environ.get("AWS_DEFAULT_REGION", "us-east-1")}
+        # no directory marker objects: S3 has no directories and some servers refuse "dir/" keys
+        kwargs: dict = {"allow_bucket_creation": True, "check_directory_existence_before_creation": True, "region": os.environ.get("AWS_DEFAULT_REGION", "us-east-1")}
         if self.s3_endpoint:
             parsed = urlparse(self.s3_endpoint if "://" in self.s3_endpoint else f"http://{self.s3_endpoint}")
             kwargs["endpoint_override"] = parsed.netloc
@@ -85,8 +86,8 @@ class Storage:
         """Atomic write: readers see the old file, nothing, or the whole new file."""
         fs, path = self.fs(uri)
         parent = posixpath.dirname(path)
-        fs.create_dir(parent, recursive=True)
         if isinstance(fs, pafs.LocalFileSystem):
+            fs.create_dir(parent, recursive=True)  # S3 has no directories: no marker objects there
             tmp = posixpath.join(parent, f".tmp-{uuid.uuid4().hex}-{posixpath.basename(path)}")
             with open(tmp, "wb") as f:
                 f.write(data)
@@ -113,6 +114,11 @@ class Storage:
             fs.delete_file(path)
         except FileNotFoundError:
             pass
+        except OSError:
+            # S3: pyarrow re-creates the emptied parent as a marker object after deleting, which
+            # some servers refuse; the delete itself has happened when the key is gone
+            if self.exists(uri):
+                raise
 
     def list_files(self, uri: str, suffix: str = "") -> list[str]:
         """Visible files (no '.'/'_' prefixed names) under ``uri``, recursively, sorted URIs."""
@@ -137,10 +143,11 @@ def confined_join(root: str, base_dir: str, relative: str) -> str | None:
         return None
     if len(relative) >= 2 and relative[1] == ":":  # a Windows drive path
         return None
-    joined = posixpath.normpath(join(base_dir, relative))
     if is_s3(root):
-        inside = joined.startswith(root.rstrip("/") + "/")
-        return joined if inside else None
+        key = posixpath.normpath(join(base_dir, relative)[len("s3://"):])
+        joined = "s3://" + key
+        return joined if joined.startswith(root.rstrip("/") + "/") else None
+    joined = posixpath.normpath(join(base_dir, relative))
     real_root = os.path.realpath(root)
     real = os.path.realpath(joined)
     return joined if real == real_root or real.startswith(real_root + os.sep) else None

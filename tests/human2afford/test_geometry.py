@@ -1,0 +1,51 @@
+import numpy as np
+import pytest
+
+from human2afford.geometry import (backproject, gripper_rotation, matrix_from_quat, palm_normal, project,
+                                   quat_from_matrix, symmetric_rotation_error_deg)
+
+
+def _random_rotation(rng):
+    q = rng.normal(size=4)
+    return matrix_from_quat(q / np.linalg.norm(q))
+
+
+def test_quaternion_round_trip_and_canonical_sign():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        r = _random_rotation(rng)
+        q = quat_from_matrix(r)
+        assert q[0] >= 0 and abs(np.linalg.norm(q) - 1) < 1e-9
+        assert np.allclose(matrix_from_quat(q), r, atol=1e-9)
+
+
+def test_backproject_inverts_project():
+    p = np.array([0.1, -0.05, 0.7])
+    uv = project(p, 500.0, 510.0, 320.0, 240.0)
+    assert np.allclose(backproject(uv[0], uv[1], p[2], 500.0, 510.0, 320.0, 240.0), p)
+
+
+def test_gripper_frame_follows_the_conventions():
+    a, b = np.array([0.0, 0.0, 0.5]), np.array([0.05, 0.0, 0.5])
+    n = np.array([0.0, 0.3, 1.0])
+    r = gripper_rotation(a, b, n)
+    assert np.allclose(r[:, 1], [1, 0, 0])                       # y: a -> b
+    assert np.allclose(r[:, 2], np.array([0, 0.3, 1]) / np.linalg.norm([0, 0.3, 1]))  # z: palm normal (already orthogonal)
+    assert np.allclose(r[:, 0], np.cross(r[:, 1], r[:, 2]))      # x = y cross z
+    assert np.isclose(np.linalg.det(r), 1.0)
+
+
+def test_palm_normal_right_and_left():
+    j = np.zeros((21, 3))
+    j[5] = [0.03, -0.08, 0.0]   # index MCP: right hand, palm towards the camera, thumb side +x
+    j[17] = [-0.03, -0.07, 0.0]
+    assert np.allclose(palm_normal(j, "right"), [0, 0, -1])
+    assert np.allclose(palm_normal(j, "left"), [0, 0, 1])
+
+
+def test_symmetric_error_ignores_a_half_turn_about_z():
+    r = _random_rotation(np.random.default_rng(3))
+    rz = np.diag([-1.0, -1.0, 1.0])
+    assert symmetric_rotation_error_deg(r @ rz, r) == pytest.approx(0, abs=1e-4)
+    rx = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)
+    assert symmetric_rotation_error_deg(r @ rx, r) == pytest.approx(90, abs=1e-4)

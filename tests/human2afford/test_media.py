@@ -1,0 +1,59 @@
+import io
+
+import numpy as np
+import pytest
+
+from human2afford.media import (MediaError, decode_depth, decode_mask, depth_info, encode_depth, encode_mask,
+                                iter_depth, iter_frames, probe_video)
+
+
+def _npz(arr) -> io.BytesIO:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, depth=arr)
+    buf.seek(0)
+    return buf
+
+
+def test_depth_is_streamed_frame_by_frame_in_metres():
+    mm = (np.arange(5 * 4 * 6, dtype=np.uint16).reshape(5, 4, 6) + 100)
+    mm[2, 0, 0] = 0
+    frames = dict(iter_depth(_npz(mm), [4, 2]))
+    assert sorted(frames) == [2, 4]
+    assert frames[4].dtype == np.float32 and np.allclose(frames[4], mm[4] / 1000.0)
+    assert frames[2][0, 0] == 0.0
+    metres = np.full((3, 2, 2), 0.5, np.float32)
+    metres[1, 0, 0] = np.nan
+    out = dict(iter_depth(_npz(metres), [1]))
+    assert out[1][0, 0] == 0.0 and out[1][1, 1] == 0.5
+
+
+def test_depth_header_checks():
+    assert depth_info(_npz(np.zeros((2, 3, 4), np.uint16))).num_frames == 2
+    with pytest.raises(MediaError, match="shape"):
+        depth_info(_npz(np.zeros((3, 4), np.uint16)))
+    with pytest.raises(MediaError, match="npz"):
+        depth_info(io.BytesIO(b"not a zip"))
+    with pytest.raises(MediaError, match="frame 5"):
+        list(iter_depth(_npz(np.zeros((2, 3, 4), np.uint16)), [5]))
+
+
+def test_depth_and_mask_png_round_trip():
+    d = np.array([[0.0, 0.5123], [1.25, 65.0]], np.float32)
+    assert np.allclose(decode_depth(encode_depth(d)), np.round(d * 1000) / 1000, atol=1e-6)
+    m = np.array([[True, False], [False, True]])
+    assert (decode_mask(encode_mask(m)) == m).all()
+
+
+def test_real_video_is_probed_and_decoded_streaming(realdata):
+    clip = realdata / "co-tracker" / "apple.mp4"
+    info = probe_video(str(clip))
+    assert info.num_frames > 10 and info.width > 0
+    frames = dict(iter_frames(str(clip), [0, info.num_frames - 1]))
+    assert frames[0].shape == (info.height, info.width, 3)
+
+
+def test_garbage_is_not_a_video(tmp_path):
+    bad = tmp_path / "x.mp4"
+    bad.write_text("just text")
+    with pytest.raises(MediaError):
+        probe_video(str(bad))

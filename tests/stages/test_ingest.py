@@ -1,0 +1,123 @@
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from human2afford.config import IngestConfig
+from human2afford.inputs import list_clips
+from human2afford.storage import Storage
+from stages.base import StageContext
+from stages.ingest import IngestStage
+from tests.helpers import hand_rows, write_depth, write_sidecar, write_video
+
+INTR = {"fx": 60.0, "fy": 60.0, "cx": 31.5, "cy": 23.5}
+
+
+def _ingest(root: Path):
+    storage = Storage()
+    stage = IngestStage(IngestConfig(), StageContext(storage=storage, input_root=str(root)))
+    stage.setup()
+    refs = list_clips(str(root), storage)
+    result = stage.process_batch(refs)
+    by_name = {Path(r.clip_uri).name: r.reason for r in result.rejects}
+    return result.outputs, by_name
+
+
+def test_a_good_clip_with_sidecar_is_ingested(tmp_path):
+    write_video(tmp_path / "good.mp4")
+    write_depth(tmp_path / "good.depth.npz", 6, (64, 48))
+    write_sidecar(tmp_path / "good.json", intrinsics=INTR, action="pick up", object="mug",
+                  depth="good.depth.npz", hands=[hand_rows(2)])
+    outputs, rejects = _ingest(tmp_path)
+    assert rejects == {}
+    (clip,) = outputs
+    assert (clip.num_frames, clip.width, clip.height) == (6, 64, 48)
+    assert clip.instruction == "pick up the mug" and clip.hands[0].frame == 2
+    assert clip.depth_uri == str(tmp_path / "good.depth.npz")
+
+
+def _case(tmp_path: Path, name: str, sidecar: dict | str | None = None, depth: tuple | None = None) -> None:
+    write_video(tmp_path / f"{name}.mp4")
+    if depth is not None:
+        write_depth(tmp_path / f"{name}.depth.npz", *depth)
+    if isinstance(sidecar, str):
+        (tmp_path / f"{name}.json").write_text(sidecar)
+    elif sidecar is not None:
+        write_sidecar(tmp_path / f"{name}.json", **sidecar)
+
+
+BAD_SIDECARS = {
+    "corrupt_json": ("{ not json", "not valid JSON"),
+    "json_list": ("[1, 2]", "must hold a JSON object"),
+    "joints_20": ({"hands": [hand_rows(0, joints=20)]}, "21 joints"),
+    "joints_nan": ('{"hands": [{"frame": 0, "side": "right", "joints_cam": ' + json.dumps([[0, 0, 0.5]] * 20)[:-1]
+                   + ', [NaN, 0, 0.5]], "joints_uv": ' + json.dumps([[1, 1]] * 21) + "}]}", "NaN or inf"),
+    "joints_inf": ('{"hands": [{"frame": 0, "side": "right", "joints_cam": ' + json.dumps([[0, 0, 0.5]] * 21)
+                   + ', "joints_uv": ' + json.dumps([[1, 1]] * 20)[:-1] + ', [Infinity, 1]]}]}', "NaN or inf"),
+    "hand_past_end": ({"hands": [hand_rows(99)]}, "past the video"),
+    "zero_fx": ({"intrinsics": dict(INTR, fx=0.0)}, "greater than 0"),
+    "negative_fy": ({"intrinsics": dict(INTR, fy=-5.0)}, "greater than 0"),
+    "depth_escape": ({"depth": "../../etc/passwd"}, "leaves the input root"),
+    "depth_absolute": ({"depth": "/etc/passwd"}, "leaves the input root"),
+    "depth_missing": ({"depth": "nope.npz"}, "not found"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_SIDECARS))
+def test_bad_sidecars_are_rejected_with_reason(tmp_path, name):
+    sidecar, reason = BAD_SIDECARS[name]
+    _case(tmp_path, name, sidecar)
+    outputs, rejects = _ingest(tmp_path)
+    assert outputs == [] and reason in rejects[f"{name}.mp4"]
+
+
+def test_depth_with_wrong_frames_or_size(tmp_path):
+    _case(tmp_path, "frames", {"depth": "frames.depth.npz"}, depth=(5, (64, 48)))
+    _case(tmp_path, "size", {"depth": "size.depth.npz"}, depth=(6, (32, 48)))
+    _, rejects = _ingest(tmp_path)
+    assert "5 frames but the video has 6" in rejects["frames.mp4"]
+    assert "32x48 but the video is 64x48" in rejects["size.mp4"]
+
+
+def test_bad_video_files(tmp_path):
+    (tmp_path / "zero.mp4").write_bytes(b"")
+    (tmp_path / "text.mp4").write_text("this is not a video\n" * 20)
+    write_video(tmp_path / "one.mp4", frames=1)
+    good = write_video(tmp_path / "full.mp4", frames=12).read_bytes()
+    (tmp_path / "truncated.mp4").write_bytes(good[: len(good) // 2])
+    # an unknown codec: the sample entry's fourcc no decoder knows
+    (tmp_path / "codec.mp4").write_bytes(good.replace(b"avc1", b"qqq9"))
+    outputs, rejects = _ingest(tmp_path)
+    assert [Path(o.clip_uri).name for o in outputs] == ["full.mp4"]
+    assert rejects["zero.mp4"] == "empty file (0 bytes)"
+    assert rejects["text.mp4"].startswith("unreadable video")
+    assert "1 frame(s)" in rejects["one.mp4"]
+    assert rejects["truncated.mp4"].startswith("unreadable video")
+    assert rejects["codec.mp4"].startswith("unreadable video")
+
+
+def test_symlinks_leaving_the_root_are_not_followed(tmp_path):
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    write_video(outside / "secret.mp4")
+    root = tmp_path / "root"
+    root.mkdir()
+    os.symlink(outside / "secret.mp4", root / "link.mp4")
+    write_video(root / "inside.mp4")
+    os.symlink(root / "inside.mp4", root / "alias.mp4")  # stays inside: fine
+    outputs, rejects = _ingest(root)
+    assert rejects == {"link.mp4": "symlink leaves the input root; not followed"}
+    assert sorted(Path(o.clip_uri).name for o in outputs) == ["alias.mp4", "inside.mp4"]
+
+
+def test_non_utf8_and_very_long_names(tmp_path):
+    raw = os.fsencode(str(tmp_path)) + b"/caf\xe9.mp4"
+    with open(raw, "wb") as f:
+        f.write(write_video(tmp_path / "tmp.mp4").read_bytes())
+    long_name = "x" * 240 + ".mp4"
+    (tmp_path / "tmp.mp4").rename(tmp_path / long_name)
+    outputs, rejects = _ingest(tmp_path)
+    assert [Path(o.clip_uri).name for o in outputs] == [long_name]
+    (name, reason), = rejects.items()
+    assert "not valid UTF-8" in reason and "caf" in name
