@@ -89,3 +89,16 @@ def synth_clips(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synth")
     generate(out, 3, seed=7, size=(480, 360))
     return out
+
+
+@pytest.fixture(scope="session")
+def serial_run(synth_clips, tmp_path_factory):
+    """An uninterrupted serial run over ``synth_clips``: (out dir, report)."""
+    from human2afford.config import load_config
+    from human2afford.pipeline import run_pipeline
+
+    out = tmp_path_factory.mktemp("run") / "out"
+    started = time.perf_counter()
+    report = run_pipeline(load_config(None, [], executor="serial", shard_size=2), str(synth_clips), str(out))
+    report["_test_wall_s"] = time.perf_counter() - started
+    return out, report

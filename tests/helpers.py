@@ -39,3 +39,19 @@ def write_sidecar(path: Path, **fields) -> Path:
 def hand_rows(frame: int, joints: int = 21):
     return {"frame": frame, "side": "right", "joints_cam": [[0.0, 0.0, 0.5]] * joints,
             "joints_uv": [[10.0, 10.0]] * joints}
+
+
+def marker_times(out: Path) -> dict[str, int]:
+    """Completion markers of a run and their mtimes (run.json left out)."""
+    return {str(p.relative_to(out)): p.stat().st_mtime_ns for p in (out / "manifests").rglob("*.json")
+            if p.name != "run.json"}
+
+
+def dataset_rows(out: Path) -> list[dict]:
+    """All visible dataset rows of a run, sorted by sample_id."""
+    import pyarrow.parquet as pq
+
+    rows = []
+    for f in sorted((out / "dataset").glob("*.parquet")):
+        rows += pq.read_table(f).to_pylist()
+    return sorted(rows, key=lambda r: r["sample_id"])

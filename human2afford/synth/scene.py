@@ -1,0 +1,296 @@
+"""Random scenes: the table, one target object with its candidate grasps, distractors, camera, light.
+
+World frame: table plane z = 0, +z up, metres; the target stands at the origin. A grasp is given
+by its centre (midpoint of the pair's two fingertip joints at contact), the closing direction y
+(first finger -> second), the approach z (palm normal, orthogonal to y) and the tip-centre
+distance d = (object width along y) + 2 * finger radius, so that each tip sphere touches the
+surface on opposite sides.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import textures
+from .primitives import Box, Cylinder, Plane
+from .render import Camera, Light
+from .rigid import UP, axis_angle, look_at, unit
+
+NOTHING, TABLE, TARGET, HAND, ARM, SUPPORT, DISTRACTOR = 0, 1, 2, 3, 4, 5, 6
+SHAPES = ("box", "cylinder", "mug", "drawer")
+THIN = 0.036  # widest object (m) an index-middle grasp straddles
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """A grasp at contact: centre (3,), closing dir y (3,), approach z (3,) world; d metres."""
+    centre: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    d: float
+    approach: str
+    part: str
+
+    @property
+    def R(self) -> np.ndarray:
+        """(3, 3) gripper axes (columns x, y, z) in world coordinates."""
+        return np.stack([np.cross(self.y, self.z), self.y, self.z], axis=1)
+
+
+@dataclass
+class Target:
+    """The object to grasp. `prims` carry id TARGET; `movers` move with it (drawer front) and
+    `fixed` never move (cabinet). `lift_dir` (3,) unit is where it goes after the hold."""
+    shape: str
+    category: str
+    prims: list
+    grasps: list[Grasp]
+    radius: float  # footprint radius around `centre_xy` for keeping distractors away
+    centre_xy: np.ndarray
+    aim: np.ndarray  # (3,) world point the camera looks at (near the grasped part)
+    lift_dir: np.ndarray = field(default_factory=lambda: UP.copy())
+    movers: list = field(default_factory=list)
+    fixed: list = field(default_factory=list)
+    keepout: tuple | None = None  # (centre (2,), half extents (2,), yaw) rectangle on the table
+
+
+@dataclass
+class Scene:
+    """Everything static about a clip: camera, light, table, target and distractors."""
+    camera: Camera
+    light: Light
+    table: Plane
+    target: Target
+    distractors: list
+    hand_pref: np.ndarray  # (3,) horizontal unit direction from the target towards the person
+
+
+def _rz(yaw: float) -> np.ndarray:
+    return axis_angle(UP, yaw)
+
+
+def _tilt(y: np.ndarray, z: np.ndarray, deg: float) -> np.ndarray:
+    """Rotate approach z about the closing axis y by `deg` degrees (tips stay where they are)."""
+    return axis_angle(y, np.radians(deg)) @ z
+
+
+def _top_grasps(rng, centre_xy, axes, top, width, r, part="body", n_tilt=2):
+    """Top grasps: palm down (tilted about y), tips `delta` below the top on opposite sides."""
+    out = []
+    for y in axes:
+        for _ in range(n_tilt):
+            delta = rng.uniform(0.012, 0.022)
+            z = _tilt(y, -UP, rng.uniform(-20, 20))
+            c = np.array([centre_xy[0], centre_xy[1], top - delta])
+            out.append(Grasp(c, y, z, width + 2 * r, "top", part))
+    return out
+
+
+def make_box(rng, pair, r, hues) -> Target:
+    """A box; its narrow horizontal side (3-9 cm, thin for index-middle) is the grasp width."""
+    w = rng.uniform(0.03, THIN) if pair == "index-middle" else rng.uniform(0.03, 0.09)
+    l, h = rng.uniform(max(w, 0.045), 0.12), rng.uniform(0.05, 0.15)
+    R = _rz(rng.uniform(0, 2 * np.pi))
+    mat = textures.object_material(rng, hues[0])
+    box = Box(TARGET, (mat,), np.array([0, 0, h / 2]), R, np.array([w / 2, l / 2, h / 2]))
+    ax, other = R[:, 0], R[:, 1]
+    grasps = _top_grasps(rng, np.zeros(2), (ax, -ax), h, w, r)
+    for s in (1, -1):  # palm facing one of the two long faces
+        for y in (ax, -ax):
+            delta = rng.uniform(0.012, min(0.025, l / 2))
+            c = s * (l / 2 - delta) * other + [0, 0, max(0.04, h * rng.uniform(0.4, 0.65))]
+            grasps.append(Grasp(c, y, _tilt(y, -s * other, rng.uniform(-10, 10)), w + 2 * r,
+                                "side", "body"))
+    return Target("box", "box", [box], grasps, float(np.hypot(w, l) / 2), np.zeros(2),
+                  np.array([0, 0, h / 2]))
+
+
+def _cylinder_grasps(rng, R_c, h, r, top_ok, avoid=None, part="body"):
+    """Top grasps across a diameter and side grasps along a chord nearer the palm."""
+    grasps = []
+    for _ in range(8):
+        phi = rng.uniform(0, 2 * np.pi)
+        if avoid is not None and abs(np.cos(phi - avoid)) > 0.5:
+            continue  # keep the tips and palm away from the mug handle at azimuth `avoid`
+        y = np.array([np.cos(phi), np.sin(phi), 0.0])
+        if top_ok:
+            grasps += _top_grasps(rng, np.zeros(2), (y,), h, 2 * R_c, r, part, n_tilt=1)
+        s = rng.uniform(0, 0.4) * R_c
+        for sign in (1, -1):
+            z0 = sign * np.cross(y, UP)  # horizontal, palm on the -z0 side
+            c = np.array([0, 0, max(0.04, h * rng.uniform(0.35, 0.65))]) - s * z0
+            d = 2 * np.sqrt((R_c + r) ** 2 - s ** 2)
+            grasps.append(Grasp(c, y, _tilt(y, z0, rng.uniform(-10, 10)), d, "side", part))
+    return grasps
+
+
+def make_cylinder(rng, pair, r, hues) -> Target:
+    """A can (short) or bottle (tall, with a neck: side grasps only); diameter 3-9 cm."""
+    diameter = rng.uniform(0.03, THIN) if pair == "index-middle" else rng.uniform(0.03, 0.09)
+    R_c, h = diameter / 2, rng.uniform(0.07, 0.18)
+    mat = textures.object_material(rng, hues[0])
+    prims = [Cylinder(TARGET, (mat,), np.array([0, 0, h / 2]), np.eye(3), R_c, h / 2)]
+    bottle = h > 0.13
+    if bottle:
+        neck = textures.object_material(rng, hues[0] + 0.1)
+        prims.append(Cylinder(TARGET, (neck,), np.array([0, 0, h + 0.0175]), np.eye(3),
+                              0.45 * R_c, 0.0175))
+    grasps = _cylinder_grasps(rng, R_c, h, r, top_ok=not bottle)
+    return Target("cylinder", "bottle" if bottle else "can", prims, grasps, R_c, np.zeros(2),
+                  np.array([0, 0, h / 2]))
+
+
+def make_mug(rng, pair, r, hues, toward: float) -> Target:
+    """A mug (body diameter 6-9 cm) with a box-section C handle whose grip is 3-3.5 cm wide.
+    Handle grasps (always for index-middle, else half of the time) point the handle roughly
+    towards azimuth `toward` (the person); body grasps keep the hand away from the handle."""
+    R_m, h = rng.uniform(0.03, 0.045), rng.uniform(0.08, 0.11)
+    on_handle = pair == "index-middle" or rng.random() < 0.5
+    psi = toward + rng.uniform(-0.8, 0.8) if on_handle else toward + np.pi + rng.uniform(-1.2, 1.2)
+    R = _rz(psi)  # local x: towards the handle, y: tangent, z: up
+    body_mat = textures.object_material(rng, hues[0])
+    coffee = textures.Material(np.array([0.18, 0.1, 0.06], np.float32))
+    prims = [Cylinder(TARGET, (body_mat, coffee), np.array([0, 0, h / 2]), np.eye(3), R_m, h / 2)]
+    gap, t_g, w_h = rng.uniform(0.02, 0.028), rng.uniform(0.010, 0.013), rng.uniform(0.03, 0.035)
+    g_h = 0.65 * h
+    grip_x = R_m + gap + t_g / 2
+    local = [((grip_x, 0, h / 2), (t_g / 2, w_h / 2, g_h / 2))]
+    arm_len = gap + t_g + 0.005
+    for zc in (h / 2 + g_h / 2 - t_g / 2, h / 2 - g_h / 2 + t_g / 2):
+        local.append(((R_m - 0.005 + arm_len / 2, 0, zc), (arm_len / 2, w_h / 2, t_g / 2)))
+    prims += [Box(TARGET, (body_mat,), R @ np.array(c), R, np.array(hx)) for c, hx in local]
+    if on_handle:
+        tangent = R[:, 1]
+        grasps = []
+        for y in (tangent, -tangent):
+            for _ in range(3):
+                c = R @ np.array([grip_x, 0, h / 2 + rng.uniform(-0.2, 0.2) * g_h])
+                grasps.append(Grasp(c, y, _tilt(y, -R[:, 0], rng.uniform(-12, 12)), w_h + 2 * r,
+                                    "side", "handle"))
+            top_c = np.append((R @ [grip_x, 0, 0])[:2], 0)
+            grasps += _top_grasps(rng, top_c[:2], (y,), h / 2 + g_h / 2, w_h, r, "handle", 1)
+    else:
+        grasps = _cylinder_grasps(rng, R_m, h, r, top_ok=True, avoid=psi)
+    return Target("mug", "mug", prims, grasps, R_m + gap + t_g, np.zeros(2),
+                  np.array([0, 0, h / 2]))
+
+
+def make_drawer(rng, pair, r, hues, facing: float) -> Target:
+    """A cabinet with a drawer front facing azimuth `facing`; the target is its handle bar
+    (3-4 cm tall, grasped across its height, on two standoffs). The drawer is pulled out."""
+    Wc, Hc, Dc = rng.uniform(0.3, 0.45), rng.uniform(0.2, 0.3), rng.uniform(0.2, 0.3)
+    R = _rz(facing - np.pi / 2)  # local x: along the front, y: out of the front, z: up
+    wood = textures.table_material(rng)
+    front = textures.object_material(rng, hues[1], texel=0.0015)
+    hb, db = rng.uniform(0.03, min(0.04, THIN)), rng.uniform(0.015, 0.022)
+    Lb, gap = rng.uniform(0.10, 0.16), rng.uniform(0.025, 0.035)
+    zb = rng.uniform(0.6, 0.75) * Hc
+    bar_mat = textures.object_material(rng, hues[0])
+
+    def box(obj, mat, c, half):
+        return Box(obj, (mat,), R @ np.array(c, float), R, np.array(half, float))
+
+    fixed = [box(SUPPORT, wood, (0, -Dc / 2, Hc / 2), (Wc / 2, Dc / 2, Hc / 2))]
+    movers = [box(SUPPORT, front, (0, 0.01, Hc / 2), (Wc / 2 - 0.01, 0.01, Hc / 2 - 0.01)),
+              box(SUPPORT, wood, (0, -Dc / 2 + 0.01, Hc / 2), (Wc / 2 - 0.02, Dc / 2 - 0.02,
+                                                                Hc / 2 - 0.02))]
+    bar = [box(TARGET, bar_mat, (0, 0.02 + gap + db / 2, zb), (Lb / 2, db / 2, hb / 2))]
+    bar += [box(TARGET, bar_mat, (sx * (Lb / 2 - 0.012), 0.02 + gap / 2, zb), (0.007, gap / 2, 0.007))
+            for sx in (-1, 1)]
+    grasps = []
+    for _ in range(4):
+        c = R @ np.array([rng.uniform(-1, 1) * max(0.0, Lb / 2 - 0.03), 0.02 + gap + db / 2, zb])
+        for y in (-UP, UP):
+            z = axis_angle(UP, np.radians(rng.uniform(-12, 12))) @ -R[:, 1]
+            grasps.append(Grasp(c, y.copy(), z, hb + 2 * r, "side", "bar"))
+    centre = R @ np.array([0, 0.02 + gap, zb])
+    keepout = ((R @ [0, -Dc / 2 + 0.02, 0])[:2], np.array([Wc / 2, Dc / 2 + 0.06]), facing - np.pi / 2)
+    return Target("drawer", "drawer handle", bar, grasps, Lb / 2, centre[:2], centre,
+                  R[:, 1].copy(), movers, fixed, keepout)
+
+
+def make_distractor(rng, hue: float, obj: int) -> tuple[list, float]:
+    """A box or cylinder at the origin (moved later); returns (prims, footprint radius)."""
+    mat = textures.object_material(rng, hue)
+    h = rng.uniform(0.04, 0.14)
+    if rng.random() < 0.5:
+        half = np.array([rng.uniform(0.02, 0.05), rng.uniform(0.02, 0.05), h / 2])
+        box = Box(obj, (mat,), np.array([0, 0, h / 2]), _rz(rng.uniform(0, np.pi)), half)
+        return [box], float(np.hypot(half[0], half[1]))
+    R_c = rng.uniform(0.02, 0.045)
+    return [Cylinder(obj, (mat,), np.array([0, 0, h / 2]), np.eye(3), R_c, h / 2)], R_c
+
+
+def place_distractors(rng, target: Target, cam_dir: np.ndarray, hues) -> list:
+    """0-2 distractors (half the clips have none) >= 8 cm from the target's footprint, never in
+    the camera's wedge in front of it nor in the cabinet; `cam_dir` (3,) horizontal to camera."""
+    n = int(rng.choice([0, 1, 2], p=[0.5, 0.3, 0.2]))
+    placed: list[tuple[object, float]] = []
+    for k in range(n):
+        prims, rad = make_distractor(rng, hues[2 + k], DISTRACTOR + k)
+        for _ in range(20):
+            az = rng.uniform(0, 2 * np.pi)
+            dirn = np.array([np.cos(az), np.sin(az), 0.0])
+            if dirn @ cam_dir > np.cos(np.radians(50)):
+                continue  # between the camera and the target
+            pos = np.append(target.centre_xy, 0) + (target.radius + rad + rng.uniform(0.08, 0.2)) * dirn
+            crowded = any(np.hypot(*(pos[:2] - p.c[:2])) < rad + pr + 0.03 for p, pr in placed)
+            if not crowded and not _in_keepout(target.keepout, pos[:2], rad):
+                placed.append((prims[0].moved(pos), rad))
+                break
+    return [p for p, _ in placed]
+
+
+def _in_keepout(keepout, xy, rad) -> bool:
+    if keepout is None:
+        return False
+    centre, half, yaw = keepout
+    c, s = np.cos(yaw), np.sin(yaw)
+    d = xy - centre
+    local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    return bool(np.all(np.abs(local) < half + rad))
+
+
+def make_camera(rng, size, azimuth: float, target: Target) -> Camera:
+    """Camera 0.45-0.8 m from the target, 30-60 deg above the table, fx = fy = 0.9-1.1 W."""
+    w, h = size
+    f = w * rng.uniform(0.9, 1.1)
+    elev = np.radians(rng.uniform(30, 60))
+    dist = rng.uniform(0.45, 0.8)
+    aim = target.aim + np.append(rng.uniform(-0.03, 0.03, 2), 0)
+    eye = target.aim + dist * np.array([np.cos(elev) * np.cos(azimuth),
+                                    np.cos(elev) * np.sin(azimuth), np.sin(elev)])
+    R_wc = look_at(eye, aim, np.radians(rng.uniform(-4, 4)))
+    return Camera((f, f, (w - 1) / 2, (h - 1) / 2), (w, h), R_wc, eye)
+
+
+def make_light(rng) -> Light:
+    """One directional light from above (30-75 deg elevation) plus ambient."""
+    az, el = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(30, 75))
+    d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    amb = rng.uniform(0.35, 0.5)
+    return Light(d, amb, rng.uniform(0.55, 0.7), np.array([0.25, 0.26, 0.3], np.float32))
+
+
+def sample_scene(rng, size, pair: str, shape: str, side: str, radius: float) -> Scene:
+    """A full random scene for one clip (the target built for `pair` and `shape`)."""
+    hues = rng.permutation(textures.OBJECT_HUES)
+    cam_az = rng.uniform(0, 2 * np.pi)
+    to_cam = np.array([np.cos(cam_az), np.sin(cam_az), 0.0])
+    right = np.cross(-to_cam, UP)  # the camera's right, horizontal
+    beta = np.radians(rng.uniform(0, 50))
+    pref = unit((right if side == "right" else -right) * np.cos(beta) + to_cam * np.sin(beta))
+    if shape == "box":
+        target = make_box(rng, pair, radius, hues)
+    elif shape == "cylinder":
+        target = make_cylinder(rng, pair, radius, hues)
+    elif shape == "mug":
+        target = make_mug(rng, pair, radius, hues, np.arctan2(pref[1], pref[0]))
+    else:
+        target = make_drawer(rng, pair, radius, hues, cam_az + np.radians(rng.uniform(-30, 30)))
+    distractors = place_distractors(rng, target, to_cam, hues)
+    table = Plane(TABLE, (textures.table_material(rng),))
+    camera = make_camera(rng, size, cam_az, target)
+    return Scene(camera, make_light(rng), table, target, distractors, pref)
+

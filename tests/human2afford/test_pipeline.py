@@ -1,0 +1,64 @@
+"""End to end on synthetic clips: samples, report, resume, config-change invalidation, executors."""
+import json
+import shutil
+
+import pytest
+
+from human2afford.config import load_config
+from human2afford.pipeline import run_pipeline
+from human2afford.scoring import load_dataset_rows, score_dataset
+
+
+from tests.helpers import dataset_rows as _dataset, marker_times as _markers
+
+
+def test_run_yields_samples_and_a_report(serial_run, synth_clips):
+    out, report = serial_run
+    on_disk = json.loads((out / "report.json").read_text())
+    assert on_disk["clips_total"] == 3 == report["clips_total"]
+    assert on_disk["samples"] == len(_dataset(out)) >= 2
+    accounted = {r["clip_uri"] for r in _dataset(out)} | {r["clip_uri"] for r in on_disk["rejected"]}
+    assert accounted == {str(p) for p in synth_clips.glob("*.mp4")}
+    assert set(on_disk["stages"]) >= {"keyframes", "depth", "mask", "hand", "pose", "track", "contact"}
+    config = json.loads((out / "config.json").read_text())
+    assert len(config["config_hash"]) == 16 and "track" in config["config"]
+
+
+def test_samples_score_against_ground_truth(serial_run, synth_clips):
+    out, _ = serial_run
+    score = score_dataset(load_dataset_rows(out), synth_clips)
+    assert score["finger_pair_acc"] >= 0.66
+    assert score["rot_err_deg_median"] <= 5.0
+    assert score["mask_iou_median"] >= 0.8
+
+
+def test_rerun_skips_everything_and_changes_nothing(serial_run, synth_clips):
+    out, _ = serial_run
+    before, data = _markers(out), _dataset(out)
+    run_pipeline(load_config(None, [], executor="serial", shard_size=2), str(synth_clips), str(out))
+    assert _markers(out) == before
+    assert _dataset(out) == data
+
+
+def test_config_change_recomputes_that_stage_and_later_only(serial_run, synth_clips, tmp_path):
+    src, _ = serial_run
+    out = tmp_path / "out"
+    shutil.copytree(src, out)
+    before = _markers(out)
+    run_pipeline(load_config(None, ["track.num_points=200"], executor="serial", shard_size=2), str(synth_clips), str(out))
+    after = _markers(out)
+    new = {k.split("/")[1] for k in set(after) - set(before)}
+    assert new == {"track", "contact", "dataset"}
+    assert all(after[k] == v for k, v in before.items())  # nothing earlier was rewritten
+    ids_old = {r["sample_id"] for r in _dataset(src)}
+    ids_new = {r["sample_id"] for r in _dataset(out)}
+    assert ids_old.isdisjoint(ids_new)  # the config that shaped a sample is in its id
+    assert len(list((out / "dataset").glob("*.parquet"))) == len(list((src / "dataset").glob("*.parquet")))
+
+
+def test_ray_executor_gives_the_same_dataset(serial_run, synth_clips, tmp_path, ray_session):
+    src, _ = serial_run
+    out = tmp_path / "ray_out"
+    run_pipeline(load_config(None, [], executor="ray", shard_size=2), str(synth_clips), str(out))
+    strip = lambda rows: [{k: v for k, v in r.items()} for r in rows]
+    assert strip(_dataset(out)) == strip(_dataset(src))
