@@ -31,13 +31,13 @@ class IngestConfig(StageConfig):
 
 
 class KeyframesConfig(StageConfig):
-    touch_tol_m: float = Field(0.012, description="tip-to-surface distance beyond the finger radius that counts as touching")
+    touch_tol_m: float = Field(0.022, description="tip-to-surface distance beyond the finger radius that counts as touching")
     finger_radius_m: float = Field(0.008, description="fingertip radius assumed when drawing the hand")
     occluded_max_m: float = Field(0.15, description="a tip hidden behind the object by at most this depth counts as on its far face")
-    rest_speed_m: float = Field(0.0015, description="mean joint motion per frame below which the hand is at rest")
+    rest_speed_m: float = Field(0.0015, description="largest change of a joint-to-joint distance per frame for the hand to be at rest")
     max_gap_s: float = Field(2.0, gt=0, description="pre-contact frame at most this long before contact")
     min_gap_frames: int = Field(1, ge=1)
-    contact_region_m: float = Field(0.05, gt=0, description="radius around the grasp centre the hand must leave in I_p")
+    contact_region_m: float = Field(0.08, gt=0, description="radius around the grasp centre the hand must leave in I_p")
     hand_margin_px: int = Field(4, ge=0)
 
 
@@ -49,6 +49,9 @@ class MaskConfig(StageConfig):
     plane_inlier_m: float = Field(0.006, gt=0, description="RANSAC inlier distance for the support plane")
     min_height_m: float = Field(0.008, gt=0, description="points this far above the support plane are object candidates")
     edge_jump_m: float = Field(0.015, gt=0, description="depth jump between neighbours that separates regions")
+    grow_height_m: float = Field(0.002, ge=0, description="the region grows into neighbours this far above the plane")
+    grow_px: int = Field(10, ge=0, description="how far (pixels) the region may grow")
+    touch_m: float = Field(0.03, gt=0, description="a fingertip this close to the region touches it")
     seed_radius_m: float = Field(0.015, gt=0)
     grabcut_iters: int = Field(3, ge=0, description="0 disables the colour refinement")
     ransac_iters: int = Field(200, ge=10)
@@ -69,6 +72,8 @@ class TrackConfig(StageConfig):
     win_px: int = Field(21, ge=5)
     pyramid_levels: int = Field(3, ge=0)
     fb_max_px: float = Field(1.0, gt=0, description="forward-backward error above which a track is dropped")
+    occlusion_depth_m: float = Field(0.015, gt=0, description="a point is occluded when the depth in front of it drops this much")
+    motion_tol_px: float = Field(2.0, gt=0, description="LK tracks this far from the fitted object motion are dropped")
     max_frames_chained: int = Field(120, ge=1, description="track through at most this many frames")
     seed: int = 0
 

@@ -1,8 +1,10 @@
 """Key frames: the contact frame I_c (the grasp closes) and the pre-contact frame I_p.
 
-Annotated path (``sidecar``): given hand joints and sensor depth. I_c is the first frame in which
-at least two of the thumb/index/middle tips are on the object's surface and the hand has come to
-rest against it (its shape stops changing). A tip is on the surface when non-hand depth points lie
+Annotated path (``sidecar``): given hand joints and sensor depth. I_c is the frame in which the grasp
+closes: at least two of the thumb/index/middle tips are on the object's surface, and the hand has
+come to rest against it: within each spell of touching frames, the first frame of the longest run
+of frames in which the hand's shape does not change (distances between joints, so camera motion
+does not matter; the approach ends and the closing fingers change shape, the hold does not). A tip is on the surface when non-hand depth points lie
 within ``finger_radius + touch_tol`` of it, or when it is hidden behind a surface at most
 ``occluded_max_m`` in front of it (the far finger of a side grasp touches a face the camera cannot
 see). I_p is the latest earlier frame, at most ``max_gap_s`` before, in which the hand leaves a disc
@@ -118,18 +120,14 @@ class SidecarKeyframes(Backend):
         return states
 
     def _contact_frames(self, hands: dict[int, Hand], states: dict[int, FrameState]) -> list[int]:
-        """First frame of each touching spell at which the hand comes to rest."""
-        frames = sorted(states)
-        events, in_event = [], False
-        for f in frames:
-            if not states[f].contact:
-                in_event = False
-                continue
-            if in_event or f + 1 not in hands:
-                continue
-            if shape_change(hands[f], hands[f + 1]) <= self.config.rest_speed_m:
-                events.append(f)
-                in_event = True
+        """One contact frame per touching spell: the first frame of the spell's longest run of
+        frames in which the hand keeps its shape (the grasp has closed and holds)."""
+        events = []
+        for spell in _runs([f for f in sorted(states) if states[f].contact]):
+            resting = [f for f in spell if f + 1 in hands and shape_change(hands[f], hands[f + 1]) <= self.config.rest_speed_m]
+            runs = _runs(resting)
+            if runs:
+                events.append(max(runs, key=len)[0])  # max keeps the first of equally long runs
         return events
 
     def _pre_contact_frame(self, record: ClipRecord, hands: dict[int, Hand], c: int, k: Intrinsics) -> int:
@@ -149,6 +147,17 @@ class SidecarKeyframes(Backend):
             if not (silhouette & region).any():
                 return p
         raise Reject(f"no pre-contact frame within {cfg.max_gap_s:g} s of contact (frame {c})")
+
+
+def _runs(frames: list[int]) -> list[list[int]]:
+    """Split sorted frame indices into runs of consecutive frames."""
+    runs: list[list[int]] = []
+    for f in frames:
+        if runs and f == runs[-1][-1] + 1:
+            runs[-1].append(f)
+        else:
+            runs.append([f])
+    return runs
 
 
 class KeyframesStage(Stage):

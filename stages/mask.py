@@ -47,19 +47,20 @@ def fit_support_plane(points: np.ndarray, inlier_m: float, iters: int, rng: np.r
 
 
 def depth_edges(depth: np.ndarray, jump_m: float) -> np.ndarray:
-    """(H, W) bool: pixels next to a depth jump larger than ``jump_m`` (or 3 % of the depth)."""
+    """(H, W) bool: the far side of every jump between neighbours larger than ``jump_m`` (or 3 % of
+    the depth). The near side keeps its pixels: at an occluding boundary they are the object's."""
     edges = np.zeros(depth.shape, bool)
     for axis in (0, 1):
-        diff = np.abs(np.diff(depth, axis=axis))
-        limit = np.maximum(jump_m, 0.03 * np.minimum(np.take(depth, range(depth.shape[axis] - 1), axis),
-                                                       np.take(depth, range(1, depth.shape[axis]), axis)))
-        jump = diff > limit
+        a = np.take(depth, range(depth.shape[axis] - 1), axis)
+        b = np.take(depth, range(1, depth.shape[axis]), axis)
+        jump = np.abs(a - b) > np.maximum(jump_m, 0.03 * np.minimum(a, b))
+        a_far, b_far = jump & (a > b), jump & (b > a)
         if axis == 0:
-            edges[:-1] |= jump
-            edges[1:] |= jump
+            edges[:-1] |= a_far
+            edges[1:] |= b_far
         else:
-            edges[:, :-1] |= jump
-            edges[:, 1:] |= jump
+            edges[:, :-1] |= a_far
+            edges[:, 1:] |= b_far
     return edges
 
 
@@ -73,19 +74,52 @@ def fill_holes(mask: np.ndarray) -> np.ndarray:
     return mask | holes
 
 
+def touched_component(candidate: np.ndarray, area: np.ndarray, points: np.ndarray, tips: np.ndarray) -> np.ndarray | None:
+    """Of the 4-connected components of ``candidate`` seen inside ``area``, the one the fingertips
+    (T, 3) touch: smallest sum of the two nearest tips' 3-D distances to its (H, W, 3) points."""
+    count, labels = cv2.connectedComponents(candidate.astype(np.uint8), connectivity=4)
+    best, best_cost = None, np.inf
+    for label in np.unique(labels[area & candidate]):
+        if label == 0:
+            continue
+        pts = points[labels == label]
+        pts = pts[:: max(1, len(pts) // 3000)]
+        dists = sorted(float(np.min(np.linalg.norm(pts - t, axis=1))) for t in tips)
+        cost = dists[0] + dists[1]
+        if cost < best_cost:
+            best, best_cost = labels == label, cost
+    return best
+
+
+def grow_into(region: np.ndarray, allowed: np.ndarray, px: int) -> np.ndarray:
+    """Extend ``region`` into ``allowed`` pixels connected to it within ``px`` pixels (hysteresis:
+    the object's lowest rim stands less than ``min_height`` above the table)."""
+    near = cv2.dilate(region.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)).astype(bool)
+    grown = region | (allowed & near)
+    count, labels = cv2.connectedComponents(grown.astype(np.uint8), connectivity=4)
+    keep = np.unique(labels[region])
+    return np.isin(labels, keep[keep > 0])
+
+
 @REGISTRY.register("depth-grabcut")
 class DepthGrabCutMask(Backend):
     config: MaskConfig
 
     def process(self, record: DepthRecord) -> list[MaskRecord]:
+        cfg = self.config
         k = intrinsics(record)
         depth = decode_depth(record.depth_p)
-        shape = depth.shape
-        hand_p = self._hand_pixels(record, k, record.pre_contact_frame, shape)
-        height = self._height_above_support(depth, hand_p, k)
-        valid = depth > 0
-        candidate = valid & ~hand_p & (height > self.config.min_height_m) & ~depth_edges(depth, self.config.edge_jump_m)
-        region = self._grasped_region(candidate, record, k)
+        hand_p = self._hand_pixels(record, k, record.pre_contact_frame, depth.shape)
+        points = depth_to_points(depth, *k.as_tuple())
+        height = self._height_above_support(points, depth, hand_p)
+        free = (depth > 0) & ~hand_p & ~depth_edges(depth, cfg.edge_jump_m)
+        tips = self._tips_at_contact(record)
+        grasp = self._grasp_area(tips, k, depth.shape)
+        region = touched_component(free & (height > cfg.min_height_m), grasp, points, tips)
+        if region is None:
+            raise Reject("mask: no object above the support surface between the grasping fingertips")
+        region = self._peel_supporting_face(region, points, free, grasp, tips)
+        region = grow_into(region, free & (height > cfg.grow_height_m), cfg.grow_px)
         region = self._refine(region, depth, height, hand_p, decode_rgb(record.rgb_p))
         return [MaskRecord(**record.model_dump(), mask_p=encode_mask(region), mask_source=self.name)]
 
@@ -95,35 +129,55 @@ class DepthGrabCutMask(Backend):
             return np.zeros(shape, bool)
         return hand_mask(hand.joints_uv, hand.joints_cam, shape, k.fx, margin_px=3)
 
-    def _height_above_support(self, depth: np.ndarray, hand_p: np.ndarray, k: Intrinsics) -> np.ndarray:
-        points = depth_to_points(depth, *k.as_tuple())
+    def _height_above_support(self, points: np.ndarray, depth: np.ndarray, hand_p: np.ndarray) -> np.ndarray:
+        """(H, W) metres above the dominant plane (the table), 0 where depth is unknown."""
         usable = (depth > 0) & ~hand_p
         if usable.sum() < 100:
             raise Reject("mask: too little valid depth in the pre-contact frame")
-        rng = np.random.default_rng(self.config.seed)
-        sample = points[usable]
-        sample = sample[rng.choice(len(sample), min(len(sample), 4000), replace=False)]
-        plane = fit_support_plane(sample, self.config.plane_inlier_m, self.config.ransac_iters, rng)
+        plane = self._fit_plane(points[usable])
         height = points @ plane[:3] + plane[3]
         height[depth <= 0] = 0.0
         return height
 
-    def _grasped_region(self, candidate: np.ndarray, record: DepthRecord, k: Intrinsics) -> np.ndarray:
-        """The connected candidate region that the thumb/index/middle tips at I_c enclose."""
+    def _fit_plane(self, pts: np.ndarray) -> np.ndarray:
+        rng = np.random.default_rng(self.config.seed)
+        sample = pts[rng.choice(len(pts), min(len(pts), 4000), replace=False)]
+        return fit_support_plane(sample, self.config.plane_inlier_m, self.config.ransac_iters, rng)
+
+    def _tips_at_contact(self, record: DepthRecord) -> np.ndarray:
         hand_c = hands_by_frame(record, record.hand_side).get(record.contact_frame)
         if hand_c is None:
             raise Reject("mask: no hand at the contact frame to locate the grasped object")
-        tips_uv = project(hand_c.joints_cam[list(TIPS.values())], *k.as_tuple())
-        grasp = np.zeros(candidate.shape, np.uint8)
-        cv2.fillConvexPoly(grasp, cv2.convexHull(np.rint(tips_uv).astype(np.int32)), 1)
-        r = max(2, int(round(k.fx * self.config.seed_radius_m / max(hand_c.joints_cam[4, 2], 0.05))))
-        grasp = cv2.dilate(grasp, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
-        count, labels = cv2.connectedComponents(candidate.astype(np.uint8), connectivity=4)
-        overlap = np.bincount(labels[grasp & candidate], minlength=count)
-        overlap[0] = 0
-        if overlap.max() == 0:
-            raise Reject("mask: no object above the support surface between the grasping fingertips")
-        return labels == int(np.argmax(overlap))
+        return hand_c.joints_cam[list(TIPS.values())]
+
+    def _grasp_area(self, tips: np.ndarray, k: Intrinsics, shape) -> np.ndarray:
+        """(H, W) bool: the image area the thumb/index/middle tips enclose, slightly dilated."""
+        tips_uv = project(tips, *k.as_tuple())
+        area = np.zeros(shape, np.uint8)
+        cv2.fillConvexPoly(area, cv2.convexHull(np.rint(tips_uv).astype(np.int32)), 1)
+        r = max(2, int(round(k.fx * self.config.seed_radius_m / max(float(tips[:, 2].mean()), 0.05))))
+        return cv2.dilate(area, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
+
+    def _peel_supporting_face(self, region: np.ndarray, points: np.ndarray, free: np.ndarray, grasp: np.ndarray,
+                              tips: np.ndarray) -> np.ndarray:
+        """When the region is mostly one plane (a drawer front, a cabinet door) and the grasp sits in
+        front of that plane, the grasped object is what stands out of it (a handle without a depth
+        jump at its mounts)."""
+        cfg = self.config
+        pts = points[region]
+        if len(pts) < 50:
+            return region
+        touching = tips[[np.min(np.linalg.norm(pts[::4] - t, axis=1)) <= cfg.touch_m for t in tips]]
+        if len(touching) < 2:
+            return region
+        face = self._fit_plane(pts)
+        on_face = np.abs(pts @ face[:3] + face[3]) < cfg.plane_inlier_m
+        centre_height = float(touching.mean(axis=0) @ face[:3] + face[3])
+        if on_face.mean() < 0.4 or centre_height < cfg.min_height_m:
+            return region
+        height = points @ face[:3] + face[3]
+        handle = touched_component(region & free & (height > cfg.min_height_m), grasp, points, tips)
+        return handle if handle is not None else region
 
     def _refine(self, region: np.ndarray, depth: np.ndarray, height: np.ndarray, hand_p: np.ndarray,
                 rgb: np.ndarray) -> np.ndarray:
@@ -131,7 +185,7 @@ class DepthGrabCutMask(Backend):
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
         region = cv2.morphologyEx(region.astype(np.uint8), cv2.MORPH_CLOSE, kernel).astype(bool)
         region = fill_holes(region) & ~hand_p
-        support = (depth > 0) & (height <= self.config.min_height_m)
+        support = (depth > 0) & (height <= self.config.grow_height_m)
         if self.config.grabcut_iters > 0:
             region = region | (self._grabcut(region, support, hand_p, rgb) & (depth <= 0))
         return region & ~hand_p & ~support

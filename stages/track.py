@@ -13,10 +13,10 @@ import numpy as np
 
 from human2afford.config import TrackConfig
 from human2afford.geometry import hand_mask
-from human2afford.media import decode_mask
+from human2afford.media import decode_depth, decode_mask
 from schemas import PoseRecord, TrackRecord
 from stages.base import Backend, Registry, Reject, Stage
-from stages.common import hands_by_frame, intrinsics, iter_rgb_frames
+from stages.common import hands_by_frame, intrinsics, iter_depth_frames, iter_rgb_frames
 
 REGISTRY = Registry("track")
 
@@ -37,9 +37,10 @@ def sample_object_points(gray: np.ndarray, mask: np.ndarray, n: int, rng: np.ran
 
 
 def fit_motion(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """3x3 transform mapping src -> dst (N, 2): homography with >= 8 points, else partial affine,
-    else identity."""
-    if len(src) >= 8:
+    """3x3 transform mapping src -> dst (N, 2 pixels): a homography when the points spread in 2-D
+    (>= 12 of them, minor-axis spread >= 10 px), else a similarity (thin objects make homographies
+    degenerate), else identity."""
+    if len(src) >= 12 and np.sqrt(np.linalg.eigvalsh(np.cov(src.T))[0]) >= 10.0:
         h, _ = cv2.findHomography(src, dst, cv2.RANSAC, 2.0)
         if h is not None:
             return h
@@ -54,8 +55,19 @@ def apply_motion(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return cv2.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), h).reshape(-1, 2).astype(np.float32)
 
 
+def sample_at(image: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Values of a (H, W) image at the nearest pixels of (N, 2) points (clipped to the image)."""
+    h, w = image.shape[:2]
+    iu = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
+    iv = np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
+    return image[iv, iu]
+
+
 @REGISTRY.register("lk")
 class LucasKanadeTrack(Backend):
+    """Occlusion evidence per frame: the hand drawn from its joints (where annotated) and, with
+    per-frame sensor depth, anything that comes in front of a point (an arm, a sleeve)."""
+
     config: TrackConfig
 
     def process(self, record: PoseRecord) -> list[TrackRecord]:
@@ -65,44 +77,50 @@ class LucasKanadeTrack(Backend):
         if c - p > cfg.max_frames_chained:
             raise Reject(f"track: {c - p} frames between I_p and I_c; at most {cfg.max_frames_chained} tracked")
         hands = hands_by_frame(record, record.hand_side)
-        lk = dict(winSize=(cfg.win_px, cfg.win_px), maxLevel=cfg.pyramid_levels,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
         frames = iter_rgb_frames(self.context, record, range(p, c + 1))
+        depths = iter_depth_frames(self.context, record, range(p, c + 1)) if record.depth_uri else None
         _, first = next(frames)
+        if depths is not None:
+            next(depths)
         prev = cv2.cvtColor(first, cv2.COLOR_RGB2GRAY)
         start = sample_object_points(prev, decode_mask(record.mask_p), cfg.num_points, np.random.default_rng(cfg.seed))
         if len(start) == 0:
             raise Reject("track: no object points to track (empty mask)")
-        pts = start.copy()
-        occluded = np.zeros(len(pts), bool)
+        z_start = sample_at(decode_depth(record.depth_p), start)
+        pts, occluded = start.copy(), np.zeros(len(start), bool)
         for f, rgb in frames:
             gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
             hand = hands.get(f)
             covered = (hand_mask(hand.joints_uv, hand.joints_cam, gray.shape, k.fx, margin_px=2)
                        if hand is not None else np.zeros(gray.shape, bool))
-            pts, occluded = self._step(prev, gray, pts, covered, lk)
+            depth = next(depths)[1] if depths is not None else None
+            pts, occluded = self._step(prev, gray, pts, covered, depth, z_start)
             prev = gray
         return [TrackRecord(**record.model_dump(), track_points_p=start.ravel().tolist(),
                             track_points_c=pts.ravel().tolist(), track_occluded=occluded.tolist(),
                             track_source=self.name)]
 
-    def _step(self, prev: np.ndarray, gray: np.ndarray, pts: np.ndarray, covered: np.ndarray, lk: dict):
-        """One frame: LK where the forward-backward check passes and the hand does not cover the
-        point; the fitted motion model elsewhere. Returns new (N, 2) points and (N,) occluded."""
+    def _step(self, prev: np.ndarray, gray: np.ndarray, pts: np.ndarray, covered: np.ndarray,
+              depth: np.ndarray | None, z_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One frame: LK where the forward-backward check passes, nothing covers the point and it
+        moves with the object's dominant motion; that motion (a homography) elsewhere.
+        Returns new (N, 2) points and (N,) occluded."""
+        cfg = self.config
+        lk = dict(winSize=(cfg.win_px, cfg.win_px), maxLevel=cfg.pyramid_levels,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
         nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev, gray, pts.reshape(-1, 1, 2), None, **lk)
         back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray, prev, nxt, None, **lk)
         nxt, back = nxt.reshape(-1, 2), back.reshape(-1, 2)
-        fb = np.linalg.norm(back - pts, axis=1)
-        good = (st.ravel() == 1) & (st_b.ravel() == 1) & (fb < self.config.fb_max_px)
-        h, w = gray.shape
-        iu = np.clip(np.rint(nxt[:, 0]).astype(int), 0, w - 1)
-        iv = np.clip(np.rint(nxt[:, 1]).astype(int), 0, h - 1)
-        ipu = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
-        ipv = np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
-        occluded = covered[iv, iu] | covered[ipv, ipu]
+        good = (st.ravel() == 1) & (st_b.ravel() == 1) & (np.linalg.norm(back - pts, axis=1) < cfg.fb_max_px)
+        occluded = sample_at(covered, nxt) | sample_at(covered, pts)
+        if depth is not None:  # something in front of the point now
+            z_now = sample_at(depth, pts)
+            occluded |= (z_start > 0) & (z_now > 0) & (z_now < z_start - cfg.occlusion_depth_m)
         seen = good & ~occluded
         motion = fit_motion(pts[seen], nxt[seen])
-        out = np.where(seen[:, None], nxt, apply_motion(motion, pts))
+        predicted = apply_motion(motion, pts)
+        seen &= np.linalg.norm(nxt - predicted, axis=1) < cfg.motion_tol_px  # dragged along by an occluder
+        out = np.where(seen[:, None], nxt, predicted)
         return out.astype(np.float32), ~seen
 
 

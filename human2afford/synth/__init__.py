@@ -1,0 +1,36 @@
+"""Synthetic hand-grasp clips with exact ground truth (see docs/conventions).
+
+`generate(out_dir, clips, seed, size)` writes, per clip i, `clip_{i:04d}.mp4` with its sidecar
+`.json`, sensor-like `.depth.npz`, `.gt.json` and `.mask0.png`. Clip i depends only on
+(seed, i, size): `np.random.default_rng([seed, i])` drives every choice.
+"""
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from .clip import Clip, make_clip
+from .writer import write_clip
+
+__all__ = ["generate", "make_clip", "Clip"]
+
+
+def generate(out_dir: str | Path, clips: int, seed: int, size: tuple[int, int] = (480, 360), *,
+             frames: int | None = None, workers: int = 1) -> list[Path]:
+    """Write `clips` clips into `out_dir`; returns their mp4 paths in index order.
+
+    size: (W, H) pixels, both even (yuv420p). frames: fixed clip length (>= 34, for tests);
+    default 52-70 per clip. workers: processes rendering clips in parallel (output identical)."""
+    w, h = size
+    if w % 2 or h % 2:
+        raise ValueError("width and height must be even for yuv420p")
+    out = Path(out_dir)
+    jobs = [(out, i, seed, (w, h), frames) for i in range(clips)]
+    if workers <= 1:
+        return [_one(*job) for job in jobs]
+    with ProcessPoolExecutor(workers) as pool:
+        return list(pool.map(_one, *zip(*jobs)))
+
+
+def _one(out: Path, index: int, seed: int, size: tuple[int, int], frames: int | None) -> Path:
+    return write_clip(make_clip(seed, index, size, frames), out, f"clip_{index:04d}")

@@ -42,7 +42,7 @@ PALM_BONES = ((0, 5), (0, 9), (0, 13), (0, 17), (5, 9), (9, 13), (13, 17), (1, 5
 # Where each pair's grasp centre sits (unit scale, right hand) and its closing direction a->b.
 PAIR_TARGETS = {"thumb-index": ((0.032, 0.098, 0.055), (-0.15, 1.0, 0.0)),
                 "thumb-middle": ((0.020, 0.102, 0.058), (-0.30, 1.0, 0.0)),
-                "index-middle": ((0.016, 0.128, 0.050), (-1.0, 0.0, 0.0))}
+                "index-middle": ((0.016, 0.150, 0.040), (-1.0, 0.0, 0.0))}
 
 
 def _chain_vec(lengths, k: float, theta2: float) -> complex:

@@ -1,11 +1,12 @@
 """Analytic ray-cast primitives (table plane, box, capped cylinder, capsule) with signed distances.
 
-Every `intersect(o, d)` takes the ray origin `o` (3,) world metres (one camera centre for all rays)
-and `d` (N, 3) float32 UNIT world directions, and returns
-`t` (N,) ray length in metres (inf = miss), `n` (N, 3) world unit normals, `uv` (N, 2) surface
-coordinates in metres (texture lookup) and `face` (N,) int8 (which material of the primitive).
+Rays share one origin `o` (3,) world metres (the camera centre); `d` is (N, 3) float32 UNIT
+world directions. `hit(o, d)` returns (N,) float32 ray lengths in metres (inf = miss);
+`surface(o, d, t)` (for hit rays only) returns `n` (N, 3) world unit normals, `uv` (N, 2)
+surface coordinates in metres (texture lookup) and `face` (N,) int8 (which material).
 `sdf(p)` takes (N, 3) world points and returns (N,) signed distances in metres (< 0 inside).
-`corners()` returns (8, 3) world points whose convex hull contains the primitive (screen culling).
+`bounds()` returns points (M, 3) and a radius such that the primitive lies in the convex hull
+of the balls around the points (screen-space culling); None for the unbounded plane.
 Primitives are immutable; `moved(delta)` returns a translated copy (objects that are lifted).
 """
 from __future__ import annotations
@@ -15,11 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 EPS = 1e-6
-
-
-def _miss(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    return (np.full(n, np.inf, np.float32), np.zeros((n, 3), np.float32),
-            np.zeros((n, 2), np.float32), np.zeros(n, np.int8))
+_SIGNS = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
 
 
 @dataclass(frozen=True)
@@ -28,18 +25,19 @@ class Plane:
     obj: int
     materials: tuple
 
-    def intersect(self, o, d):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(d[:, 2] < -EPS, -o[2] / d[:, 2], np.inf).astype(np.float32)
-        p = o[:2] + t[:, None] * d[:, :2]
+    def hit(self, o, d):
+        with np.errstate(divide="ignore"):
+            return np.where(d[:, 2] < -EPS, -o[2] / d[:, 2], np.inf).astype(np.float32)
+
+    def surface(self, o, d, t):
         n = np.broadcast_to(np.array([0, 0, 1], np.float32), d.shape)
-        return t, n, np.nan_to_num(p).astype(np.float32), np.zeros(len(d), np.int8)
+        return n, (o[:2] + t[:, None] * d[:, :2]).astype(np.float32), np.zeros(len(d), np.int8)
 
     def sdf(self, p):
         return p[:, 2]
 
-    def corners(self):
-        return None  # unbounded: always the whole image
+    def bounds(self):
+        return None
 
     def moved(self, delta):
         return self
@@ -56,37 +54,44 @@ class Box:
     R: np.ndarray
     h: np.ndarray
 
-    def intersect(self, o, d):
+    def _slabs(self, o, d):
         ol = (o - self.c) @ self.R
         dl = d @ self.R.astype(np.float32)
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / dl
             t1 = (-self.h - ol) * inv
             t2 = (self.h - ol) * inv
-        tn = np.minimum(t1, t2)
+        return ol, dl, np.minimum(t1, t2), np.maximum(t1, t2)
+
+    def hit(self, o, d):
+        _, _, tn, tf = self._slabs(o, d)
         tnear = tn.max(axis=1)
-        tfar = np.maximum(t1, t2).min(axis=1)
-        hit = (tnear <= tfar) & (tnear > EPS)
-        t = np.where(hit, tnear, np.inf).astype(np.float32)
+        ok = (tnear <= tf.min(axis=1)) & (tnear > EPS)
+        return np.where(ok, tnear, np.inf).astype(np.float32)
+
+    def surface(self, o, d, t):
+        ol, dl, tn, _ = self._slabs(o, d)
         axis = tn.argmax(axis=1)
         rows = np.arange(len(d))
         sign = -np.sign(dl[rows, axis])
         nl = np.zeros((len(d), 3), np.float32)
         nl[rows, axis] = sign
-        p = ol + np.where(hit, t, 0)[:, None] * dl
-        others = np.array([[1, 2], [0, 2], [0, 1]])[axis]
-        uv = np.take_along_axis(p, others, axis=1)
+        p = ol + t[:, None] * dl
+        uv = np.take_along_axis(p, np.array([[1, 2], [0, 2], [0, 1]])[axis], axis=1)
         face = (2 * axis + (sign > 0)).astype(np.int8)
         uv = uv + 0.071 * face[:, None]  # decorrelate the pattern between faces
-        return t, nl @ self.R.T.astype(np.float32), uv.astype(np.float32), face
+        return nl @ self.R.T.astype(np.float32), uv.astype(np.float32), face
 
     def sdf(self, p):
         q = np.abs((p - self.c) @ self.R) - self.h
         return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
 
-    def corners(self):
-        s = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
-        return self.c + (s * self.h) @ self.R.T
+    def corners(self) -> np.ndarray:
+        """(8, 3) world corners."""
+        return self.c + (_SIGNS * self.h) @ self.R.T
+
+    def bounds(self):
+        return self.corners(), 0.0
 
     def moved(self, delta):
         return replace(self, c=self.c + delta)
@@ -104,30 +109,37 @@ class Cylinder:
     r: float
     hz: float
 
-    def intersect(self, o, d):
+    def _parts(self, o, d):
+        """Local origin/dirs, side and cap ray lengths (inf where that part is missed)."""
         ol = (o - self.c) @ self.R
         dl = d @ self.R.astype(np.float32)
         a = dl[:, 0] ** 2 + dl[:, 1] ** 2
         b = ol[0] * dl[:, 0] + ol[1] * dl[:, 1]
-        cc = ol[0] ** 2 + ol[1] ** 2 - self.r ** 2
-        disc = b * b - a * cc
+        disc = b * b - a * (ol[0] ** 2 + ol[1] ** 2 - self.r ** 2)
         with np.errstate(divide="ignore", invalid="ignore"):
             ts = (-b - np.sqrt(np.maximum(disc, 0))) / a
             zs = ol[2] + ts * dl[:, 2]
             ts = np.where((disc >= 0) & (np.abs(zs) <= self.hz) & (ts > EPS), ts, np.inf)
-            cap_z = self.hz if ol[2] > 0 else -self.hz
+            cap_z = self.hz if ol[2] > 0 else -self.hz  # only the cap facing the camera shows
             tc = (cap_z - ol[2]) / dl[:, 2]
             pc = ol[:2] + tc[:, None] * dl[:, :2]
             tc = np.where((tc > EPS) & ((pc ** 2).sum(1) <= self.r ** 2), tc, np.inf)
+        return ol, dl, ts, tc, cap_z
+
+    def hit(self, o, d):
+        _, _, ts, tc, _ = self._parts(o, d)
+        return np.minimum(ts, tc).astype(np.float32)
+
+    def surface(self, o, d, t):
+        ol, dl, ts, tc, cap_z = self._parts(o, d)
         side = ts <= tc
-        t = np.minimum(ts, tc).astype(np.float32)
-        p = ol + np.where(np.isfinite(t), t, 0)[:, None] * dl
+        p = ol + t[:, None] * dl
         nl = np.where(side[:, None], np.stack([p[:, 0], p[:, 1], 0 * p[:, 2]], 1) / self.r,
                       np.array([0, 0, np.sign(cap_z)]))
         uv = np.where(side[:, None],
                       np.stack([self.r * np.arctan2(p[:, 1], p[:, 0]), p[:, 2]], 1), p[:, :2])
         face = np.where(side, 0, 1 if cap_z > 0 else 2).astype(np.int8)
-        return t, (nl @ self.R.T).astype(np.float32), uv.astype(np.float32), face
+        return (nl @ self.R.T).astype(np.float32), uv.astype(np.float32), face
 
     def sdf(self, p):
         pl = (p - self.c) @ self.R
@@ -136,9 +148,12 @@ class Cylinder:
         out = np.hypot(np.maximum(dr, 0), np.maximum(dz, 0))
         return out + np.minimum(np.maximum(dr, dz), 0)
 
-    def corners(self):
-        s = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
-        return self.c + (s * [self.r, self.r, self.hz]) @ self.R.T
+    def corners(self) -> np.ndarray:
+        """(8, 3) world corners of the bounding box."""
+        return self.c + (_SIGNS * [self.r, self.r, self.hz]) @ self.R.T
+
+    def bounds(self):
+        return self.corners(), 0.0
 
     def moved(self, delta):
         return replace(self, c=self.c + delta)
@@ -146,56 +161,47 @@ class Cylinder:
 
 @dataclass(frozen=True)
 class Capsule:
-    """Segment a-b (3,) world with radius r (hand bones, forearm, mug handle). uv = 0."""
+    """Segment a-b (3,) world with radius r (hand bones, forearm). uv = 0."""
     obj: int
     materials: tuple
     a: np.ndarray
     b: np.ndarray
     r: float
 
-    def intersect(self, o, d):
+    def hit(self, o, d):
         # Inigo Quilez's capsule intersection; with one ray origin most terms are scalars.
         ba = self.b - self.a
         oa = o - self.a
         baba, baoa, oaoa = ba @ ba, ba @ oa, oa @ oa
         bard = d @ ba.astype(np.float32)
-        rdoa = d @ oa.astype(np.float32)
+        qb = baba * (d @ oa.astype(np.float32)) - baoa * bard
         qa = baba - bard * bard
-        qb = baba * rdoa - baoa * bard
-        qc = baba * oaoa - baoa * baoa - self.r ** 2 * baba
-        h = qb * qb - qa * qc
+        h = qb * qb - qa * (baba * oaoa - baoa * baoa - self.r ** 2 * baba)
         with np.errstate(divide="ignore", invalid="ignore"):
             t = (-qb - np.sqrt(np.maximum(h, 0))) / qa
         y = baoa + t * bard
-        body = (h >= 0) & (y > 0) & (y < baba)
-        tcap = np.full(len(d), np.inf)
-        for centre_oc, sel in ((oa, y <= 0), (o - self.b, y > 0)):
-            bb = d @ centre_oc.astype(np.float32)
-            hh = bb * bb - (centre_oc @ centre_oc - self.r ** 2)
-            tc = -bb - np.sqrt(np.maximum(hh, 0))
-            tcap = np.where(sel & (hh > 0), tc, tcap)
-        t = np.where(body, t, np.where(h >= 0, tcap, np.inf))
-        t = np.where(t > EPS, t, np.inf).astype(np.float32)
-        p = o + np.where(np.isfinite(t), t, 0)[:, None] * d
-        s = np.clip(((p - self.a) @ ba) / baba, 0, 1)
+        t = np.where((h >= 0) & (y > 0) & (y < baba), t, np.inf)
+        for oc, sel in ((oa, (h >= 0) & (y <= 0)), (o - self.b, (h >= 0) & (y >= baba))):
+            if sel.any():
+                bb = d[sel] @ oc.astype(np.float32)
+                hh = bb * bb - (oc @ oc - self.r ** 2)
+                t[sel] = np.where(hh > 0, -bb - np.sqrt(np.maximum(hh, 0)), np.inf)
+        return np.where(t > EPS, t, np.inf).astype(np.float32)
+
+    def surface(self, o, d, t):
+        ba = self.b - self.a
+        p = o + t[:, None] * d
+        s = np.clip(((p - self.a) @ ba) / (ba @ ba), 0, 1)
         n = (p - self.a - s[:, None] * ba) / self.r
-        return t, n.astype(np.float32), np.zeros((len(d), 2), np.float32), np.zeros(len(d), np.int8)
+        return n.astype(np.float32), np.zeros((len(d), 2), np.float32), np.zeros(len(d), np.int8)
 
     def sdf(self, p):
         ba = self.b - self.a
         s = np.clip(((p - self.a) @ ba) / (ba @ ba), 0, 1)
         return np.linalg.norm(p - self.a - s[:, None] * ba, axis=1) - self.r
 
-    def corners(self):
-        ax = self.b - self.a
-        length = np.linalg.norm(ax)
-        e0 = ax / length
-        e1 = np.cross(e0, [1.0, 0, 0] if abs(e0[0]) < 0.9 else [0, 1.0, 0])
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(e0, e1)
-        s = np.array([[i, j, k] for i in (0, 1) for j in (-1, 1) for k in (-1, 1)], float)
-        return (self.a - self.r * e0 + s[:, :1] * (length + 2 * self.r) * e0
-                + self.r * (s[:, 1:2] * e1 + s[:, 2:3] * e2))
+    def bounds(self):
+        return np.stack([self.a, self.b]), self.r
 
     def moved(self, delta):
         return replace(self, a=self.a + delta, b=self.b + delta)

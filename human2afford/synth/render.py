@@ -54,38 +54,45 @@ class View:
     def rect(self, prim) -> tuple[int, int, int, int] | None:
         """(v0, v1, u0, u1) pixel rectangle covering `prim`, None when off screen."""
         w, h = self.cam.size
-        corners = prim.corners()
-        if corners is None:
+        bounds = prim.bounds()
+        if bounds is None:
             return 0, h, 0, w
-        q = self.cam.to_cam(corners)
-        if q[:, 2].min() < NEAR:
+        pts, pad = bounds
+        q = self.cam.to_cam(pts)
+        if (q[:, 2] - pad).min() < NEAR:
             return 0, h, 0, w
-        uv = self.cam.project(corners)
-        u0, v0 = np.floor(uv.min(0)).astype(int)
-        u1, v1 = np.ceil(uv.max(0)).astype(int) + 1
+        # Each ball lies in its camera-aligned cube; the cube's corners bound its projection.
+        z = np.stack([q[:, 2] - pad, q[:, 2] + pad], 1)
+        fx, fy, cx, cy = self.cam.K
+        u0 = int(np.floor(fx * ((q[:, :1] - pad) / z).min() + cx))
+        u1 = int(np.ceil(fx * ((q[:, :1] + pad) / z).max() + cx)) + 1
+        v0 = int(np.floor(fy * ((q[:, 1:2] - pad) / z).min() + cy))
+        v1 = int(np.ceil(fy * ((q[:, 1:2] + pad) / z).max() + cy)) + 1
         u0, u1, v0, v1 = max(u0, 0), min(u1, w), max(v0, 0), min(v1, h)
         return None if u0 >= u1 or v0 >= v1 else (v0, v1, u0, u1)
 
 
 class Layer:
-    """A z-buffer of depth, ids, normals and albedo (see module doc)."""
+    """A z-buffer of depth and ids, plus normals and albedo when `shaded` (see module doc)."""
 
-    def __init__(self, size: tuple[int, int]):
+    def __init__(self, size: tuple[int, int], shaded: bool = True):
         w, h = size
         self.z = np.full((h, w), np.inf, np.float32)
         self.ids = np.zeros((h, w), np.int16)
-        self.n = np.zeros((h, w, 3), np.float32)
-        self.alb = np.zeros((h, w, 3), np.float32)
+        self.n = np.zeros((h, w, 3), np.float32) if shaded else None
+        self.alb = np.zeros((h, w, 3), np.float32) if shaded else None
 
     def copy(self) -> "Layer":
         out = Layer.__new__(Layer)
-        out.z, out.ids, out.n, out.alb = (self.z.copy(), self.ids.copy(), self.n.copy(),
-                                          self.alb.copy())
+        out.z, out.ids = self.z.copy(), self.ids.copy()
+        out.n = None if self.n is None else self.n.copy()
+        out.alb = None if self.alb is None else self.alb.copy()
         return out
 
 
 def draw(layer: Layer, view: View, prims) -> Layer:
-    """Ray-cast `prims` into `layer` in place (nearest surface wins); returns the layer."""
+    """Ray-cast `prims` into `layer` in place (nearest surface wins); returns the layer.
+    Normals and albedo are only computed when the layer keeps them."""
     o = view.cam.C
     for prim in prims:
         r = view.rect(prim)
@@ -93,19 +100,19 @@ def draw(layer: Layer, view: View, prims) -> Layer:
             continue
         v0, v1, u0, u1 = r
         d = view.dirs[v0:v1, u0:u1].reshape(-1, 3)
-        t, n, uv, face = prim.intersect(o, d)
+        t = prim.hit(o, d)
         z = t * view.zscale[v0:v1, u0:u1].ravel()
         zsub = layer.z[v0:v1, u0:u1]
-        win = np.flatnonzero(z < zsub.ravel())
-        if win.size == 0:
+        win = (z < zsub.ravel()).reshape(zsub.shape)
+        if not win.any():
             continue
-        rows, cols = np.divmod(win, u1 - u0)
-        rows += v0
-        cols += u0
-        layer.z[rows, cols] = z[win]
-        layer.ids[rows, cols] = prim.obj
-        layer.n[rows, cols] = n[win]
-        layer.alb[rows, cols] = _albedo(prim.materials, uv[win], face[win])
+        flat = win.ravel()
+        zsub[win] = z[flat]
+        layer.ids[v0:v1, u0:u1][win] = prim.obj
+        if layer.n is not None:
+            n, uv, face = prim.surface(o, d[flat], t[flat])
+            layer.n[v0:v1, u0:u1][win] = n
+            layer.alb[v0:v1, u0:u1][win] = _albedo(prim.materials, uv, face)
     return layer
 
 

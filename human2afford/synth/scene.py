@@ -252,13 +252,14 @@ def _in_keepout(keepout, xy, rad) -> bool:
     return bool(np.all(np.abs(local) < half + rad))
 
 
-def make_camera(rng, size, azimuth: float, target: Target) -> Camera:
-    """Camera 0.45-0.8 m from the target, 30-60 deg above the table, fx = fy = 0.9-1.1 W."""
+def make_camera(rng, size, azimuth: float, target: Target, toward: np.ndarray) -> Camera:
+    """Camera 0.45-0.8 m from the target, 30-60 deg above the table, fx = fy = 0.9-1.1 W,
+    aimed a little towards `toward` (3,) (where the hand comes from)."""
     w, h = size
     f = w * rng.uniform(0.9, 1.1)
     elev = np.radians(rng.uniform(30, 60))
     dist = rng.uniform(0.45, 0.8)
-    aim = target.aim + np.append(rng.uniform(-0.03, 0.03, 2), 0)
+    aim = target.aim + 0.04 * toward + np.append(rng.uniform(-0.03, 0.03, 2), 0)
     eye = target.aim + dist * np.array([np.cos(elev) * np.cos(azimuth),
                                     np.cos(elev) * np.sin(azimuth), np.sin(elev)])
     R_wc = look_at(eye, aim, np.radians(rng.uniform(-4, 4)))
@@ -291,6 +292,6 @@ def sample_scene(rng, size, pair: str, shape: str, side: str, radius: float) -> 
         target = make_drawer(rng, pair, radius, hues, cam_az + np.radians(rng.uniform(-30, 30)))
     distractors = place_distractors(rng, target, to_cam, hues)
     table = Plane(TABLE, (textures.table_material(rng),))
-    camera = make_camera(rng, size, cam_az, target)
+    camera = make_camera(rng, size, cam_az, target, pref)
     return Scene(camera, make_light(rng), table, target, distractors, pref)
 
