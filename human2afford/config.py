@@ -31,13 +31,17 @@ class IngestConfig(StageConfig):
 
 
 class KeyframesConfig(StageConfig):
-    touch_tol_m: float = Field(0.022, description="tip-to-surface distance beyond the finger radius that counts as touching")
-    finger_radius_m: float = Field(0.008, description="fingertip radius assumed when drawing the hand")
-    occluded_max_m: float = Field(0.15, description="a tip hidden behind the object by at most this depth counts as on its far face")
-    rest_speed_m: float = Field(0.0015, description="largest change of a joint-to-joint distance per frame for the hand to be at rest")
+    touch_tol_m: float = Field(0.008, ge=0, description="tip-to-surface distance beyond the finger radius that counts as touching")
+    finger_radius_m: float = Field(0.008, gt=0, description="fingertip radius assumed when drawing the hand")
+    occluded_max_m: float = Field(0.08, gt=0, description="a tip hidden behind the object by at most this depth counts as on its far face")
+    hand_clearance_m: float = Field(0.012, ge=0, description="scene pixels this close to the hand silhouette are not trusted (hand edges)")
+    static_tol_m: float = Field(0.005, gt=0, description="a pixel is remembered as static scene when its depth changes less than this between frames")
+    rest_speed_m: float = Field(0.0006, gt=0, description="largest change of a joint-to-joint distance per frame for the hand to be at rest")
+    rest_motion_m: float = Field(0.004, gt=0, description="largest fingertip displacement per frame for the hand to be at rest")
+    rest_frames: int = Field(3, ge=1, description="frames the hand must stay at rest for the grasp to count as closed")
     max_gap_s: float = Field(2.0, gt=0, description="pre-contact frame at most this long before contact")
     min_gap_frames: int = Field(1, ge=1)
-    contact_region_m: float = Field(0.08, gt=0, description="radius around the grasp centre the hand must leave in I_p")
+    contact_region_m: float = Field(0.03, gt=0, description="how far around the touching tips (and between them) the hand must leave the object free in I_p")
     hand_margin_px: int = Field(4, ge=0)
 
 

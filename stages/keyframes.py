@@ -28,31 +28,55 @@ TIP_IDS = tuple(TIPS.values())
 SHAPE_JOINTS = (0, 4, 8, 12, 5, 17)
 
 
-def tip_touches(tip: np.ndarray, depth: np.ndarray, not_hand: np.ndarray, k: Intrinsics,
-                radius_m: float, tol_m: float, occluded_max_m: float) -> bool:
-    """Whether a fingertip (3,) metres is on a surface seen in ``depth`` (H, W) metres."""
+def tip_touches(tip: np.ndarray, scene: np.ndarray, k: Intrinsics, radius_m: float, tol_m: float,
+                occluded_max_m: float) -> bool:
+    """Whether a fingertip (3,) metres is on a surface of ``scene`` (H, W) metres (0 = unknown).
+
+    Touching: some scene point seen within ``radius_m + tol_m`` of the tip across the image lies at
+    most that far behind the tip and at most ``occluded_max_m`` in front of it. In front covers
+    the far finger of a side grasp, on a face that the camera cannot see: the object stands between
+    it and the camera, or beside it when the face is turned away.
+    """
     u, v = project(tip, *k.as_tuple())
-    h, w = depth.shape
+    h, w = scene.shape
     if not (0 <= u < w and 0 <= v < h) or tip[2] <= 0:
         return False
-    win = int(np.ceil(k.fx * (radius_m + tol_m + 0.01) / tip[2]))
-    u0, u1 = max(0, int(u) - win), min(w, int(u) + win + 1)
-    v0, v1 = max(0, int(v) - win), min(h, int(v) + win + 1)
-    patch = depth[v0:v1, u0:u1]
-    valid = (patch > 0) & not_hand[v0:v1, u0:u1]
-    if not valid.any():
-        return False
-    vv, uu = np.nonzero(valid)
-    z = patch[vv, uu]
-    pts = backproject(uu + u0, vv + v0, z, *k.as_tuple())
-    if np.min(np.linalg.norm(pts - tip, axis=1)) <= radius_m + tol_m:
-        return True
-    # hidden: a surface right in front of the tip along its line of sight
-    near = np.hypot(uu + u0 - u, vv + v0 - v) <= max(2.0, k.fx * radius_m / tip[2])
-    if not near.any():
-        return False
-    front = float(np.median(z[near]))
-    return radius_m < tip[2] - front <= occluded_max_m
+    reach_m = radius_m + tol_m
+    reach_px = max(1.5, k.fx * reach_m / tip[2])
+    win = int(np.ceil(reach_px))
+    u0, u1 = max(0, int(u) - win), min(w, int(u) + win + 2)
+    v0, v1 = max(0, int(v) - win), min(h, int(v) + win + 2)
+    patch = scene[v0:v1, u0:u1]
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    near = (patch > 0) & (np.hypot(uu - u, vv - v) <= reach_px)
+    z = patch[near]
+    return bool(np.any((z <= tip[2] + reach_m) & (z >= tip[2] - occluded_max_m)))
+
+
+class SceneMemory:
+    """The static scene behind the hand: (H, W) float32 metres, 0 = never seen.
+
+    The touched surface usually lies under the hand at contact; before the hand arrived the camera
+    saw it. Each pixel keeps the farthest depth at which it was seen outside the (widened) hand
+    silhouette and unchanged since the previous frame: the arm and a hand that pass in front of the
+    object are nearer than it, so they are never kept in its place.
+    """
+
+    def __init__(self, static_tol_m: float):
+        self.static_tol_m = static_tol_m
+        self.depth: np.ndarray | None = None
+        self._previous: np.ndarray | None = None
+
+    def update(self, depth: np.ndarray, covered: np.ndarray) -> np.ndarray:
+        """Add one frame (H, W) metres with the hand's pixels ``covered`` (H, W) bool."""
+        seen = (depth > 0) & ~covered
+        if self.depth is None:
+            self.depth = np.zeros(depth.shape, np.float32)
+        else:
+            seen &= np.abs(depth - self._previous) <= self.static_tol_m
+        np.maximum(self.depth, np.where(seen, depth, 0), out=self.depth)
+        self._previous = depth
+        return self.depth
 
 
 def shape_change(a: Hand, b: Hand) -> float:
@@ -62,6 +86,12 @@ def shape_change(a: Hand, b: Hand) -> float:
         j = h.joints_cam[list(SHAPE_JOINTS)]
         return np.linalg.norm(j[:, None] - j[None], axis=-1)
     return float(np.max(np.abs(dists(a) - dists(b))))
+
+
+def tip_motion(a: Hand, b: Hand) -> float:
+    """Largest fingertip displacement (metres) between two frames."""
+    ids = list(TIP_IDS)
+    return float(np.max(np.linalg.norm(a.joints_cam[ids] - b.joints_cam[ids], axis=1)))
 
 
 @dataclass
@@ -88,18 +118,16 @@ class SidecarKeyframes(Backend):
 
     def process(self, record: ClipRecord) -> list[KeyframeRecord]:
         k = intrinsics(record)
-        events = []
-        for side in sorted({a.side for a in record.hands}):
-            hands = hands_by_frame(record, side)
-            states = self._frame_states(record, hands, k)
-            events += [(side, c) for c in self._contact_frames(hands, states)]
+        sides = sorted({a.side for a in record.hands})
+        hands = {side: hands_by_frame(record, side) for side in sides}
+        states = self._frame_states(record, hands, k)
+        events = [(side, c) for side in sides for c in self._contact_frames(hands[side], states[side])]
         if not events:
             raise Reject("no contact: no frame where two of the thumb/index/middle tips touch the "
                          "object with the hand at rest")
         out = []
-        for index, (side, c) in enumerate(sorted(events, key=lambda e: e[1])):
-            hands = hands_by_frame(record, side)
-            p = self._pre_contact_frame(record, hands, c, k)
+        for index, (side, c) in enumerate(sorted(events, key=lambda e: (e[1], e[0]))):
+            p = self._pre_contact_frame(record, hands[side], c, states[side][c], k)
             frames = read_rgb_frames(self.context, record, [p, c])
             out.append(KeyframeRecord(
                 **record.model_dump(),
@@ -108,36 +136,52 @@ class SidecarKeyframes(Backend):
                 rgb_p=encode_rgb(frames[p]), rgb_c=encode_rgb(frames[c]), keyframe_source=self.name))
         return out
 
-    def _frame_states(self, record: ClipRecord, hands: dict[int, Hand], k: Intrinsics) -> dict[int, FrameState]:
+    def _frame_states(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], k: Intrinsics
+                      ) -> dict[str, dict[int, FrameState]]:
+        """Per side and annotated frame, which tips touch the remembered scene."""
         cfg = self.config
-        states = {}
-        for f, depth in iter_depth_frames(self.context, record, sorted(hands)):
-            hand = hands[f]
-            not_hand = ~hand_mask(hand.joints_uv, hand.joints_cam, depth.shape, k.fx, cfg.finger_radius_m, margin_px=2)
-            states[f] = FrameState(tuple(
-                tip_touches(hand.joints_cam[t], depth, not_hand, k, cfg.finger_radius_m, cfg.touch_tol_m,
-                            cfg.occluded_max_m) for t in TIP_IDS))
+        memory = SceneMemory(cfg.static_tol_m)
+        shape = (record.height, record.width)
+        states: dict[str, dict[int, FrameState]] = {side: {} for side in hands}
+        for f, depth in iter_depth_frames(self.context, record, range(record.num_frames)):
+            in_frame = [(side, by_frame[f]) for side, by_frame in hands.items() if f in by_frame]
+            covered = np.zeros(shape, bool)
+            for _, hand in in_frame:
+                margin = int(np.ceil(k.fx * cfg.hand_clearance_m / max(float(np.median(hand.joints_cam[:, 2])), 0.05)))
+                covered |= hand_mask(hand.joints_uv, hand.joints_cam, shape, k.fx, cfg.finger_radius_m, margin)
+            scene = memory.update(depth, covered)
+            for side, hand in in_frame:
+                states[side][f] = FrameState(tuple(
+                    tip_touches(hand.joints_cam[t], scene, k, cfg.finger_radius_m, cfg.touch_tol_m,
+                                cfg.occluded_max_m) for t in TIP_IDS))
         return states
 
     def _contact_frames(self, hands: dict[int, Hand], states: dict[int, FrameState]) -> list[int]:
-        """One contact frame per touching spell: the first frame of the spell's longest run of
-        frames in which the hand keeps its shape (the grasp has closed and holds)."""
+        """One contact frame per touching spell: the first frame of the spell's first run of at
+        least ``rest_frames`` frames in which the hand neither changes shape nor moves (the grasp
+        has closed and holds); the longest run when none is that long."""
+        cfg = self.config
         events = []
         for spell in _runs([f for f in sorted(states) if states[f].contact]):
-            resting = [f for f in spell if f + 1 in hands and shape_change(hands[f], hands[f + 1]) <= self.config.rest_speed_m]
+            resting = [f for f in spell if f + 1 in hands
+                       and shape_change(hands[f], hands[f + 1]) <= cfg.rest_speed_m
+                       and tip_motion(hands[f], hands[f + 1]) <= cfg.rest_motion_m]
             runs = _runs(resting)
             if runs:
-                events.append(max(runs, key=len)[0])  # max keeps the first of equally long runs
+                long_enough = [r for r in runs if len(r) >= cfg.rest_frames]
+                events.append(long_enough[0][0] if long_enough else max(runs, key=len)[0])
         return events
 
-    def _pre_contact_frame(self, record: ClipRecord, hands: dict[int, Hand], c: int, k: Intrinsics) -> int:
+    def _pre_contact_frame(self, record: ClipRecord, hands: dict[int, Hand], c: int, state: FrameState,
+                           k: Intrinsics) -> int:
+        """The latest frame before ``c`` in which the hand leaves the contact region free: the
+        capsule through the tips that touch at ``c``, widened by ``contact_region_m``."""
         cfg = self.config
-        hand_c = hands[c]
-        tips = hand_c.joints_cam[list(TIP_IDS)]
-        centre = tips.mean(axis=0)
-        radius_px = k.fx * cfg.contact_region_m / max(centre[2], 0.05)
+        touching = [t for t, on in zip(TIP_IDS, state.touching) if on]
+        tips = hands[c].joints_cam[touching]
+        radius_px = k.fx * cfg.contact_region_m / max(float(tips[:, 2].mean()), 0.05)
         shape = (record.height, record.width)
-        region = disc_mask(shape, project(centre, *k.as_tuple()), radius_px)
+        region = disc_mask(shape, np.array([project(t, *k.as_tuple()) for t in tips]), radius_px)
         earliest = max(0, c - int(round(cfg.max_gap_s * record.fps)))
         for p in range(c - cfg.min_gap_frames, earliest - 1, -1):
             hand = hands.get(p)
