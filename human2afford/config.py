@@ -56,6 +56,8 @@ class MaskConfig(StageConfig):
     grow_height_m: float = Field(0.002, ge=0, description="the region grows into neighbours this far above the plane")
     grow_px: int = Field(10, ge=0, description="how far (pixels) the region may grow")
     touch_m: float = Field(0.03, gt=0, description="a fingertip this close to the region touches it")
+    fixture_area_m2: float = Field(0.03, gt=0, description="a region seen larger than this is a fixture (cabinet, drawer) whose handle is the object")
+    face_radius_m: float = Field(0.08, gt=0, description="the face a handle stands out of is fitted within this radius of the grasp")
     seed_radius_m: float = Field(0.015, gt=0)
     grabcut_iters: int = Field(3, ge=0, description="0 disables the colour refinement")
     ransac_iters: int = Field(200, ge=10)

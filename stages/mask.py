@@ -21,9 +21,11 @@ from stages.common import Intrinsics, hands_by_frame, intrinsics
 REGISTRY = Registry("mask")
 
 
-def fit_support_plane(points: np.ndarray, inlier_m: float, iters: int, rng: np.random.Generator) -> np.ndarray:
+def fit_support_plane(points: np.ndarray, inlier_m: float, iters: int, rng: np.random.Generator,
+                      in_front: tuple[np.ndarray, float] | None = None) -> np.ndarray:
     """RANSAC plane over (N, 3) points -> (4,) [n, d] with n . x + d = height above the plane,
-    oriented so that the camera (origin) is on the positive side."""
+    oriented so that the camera (origin) is on the positive side. With ``in_front = (p, h)`` only
+    planes that the point p (3,) stands at least h metres in front of are considered."""
     best, best_count = None, -1
     n_pts = len(points)
     for _ in range(iters):
@@ -32,17 +34,24 @@ def fit_support_plane(points: np.ndarray, inlier_m: float, iters: int, rng: np.r
         norm = np.linalg.norm(n)
         if norm < 1e-9:
             continue
-        n = n / norm
-        d = -float(n @ a)
-        count = int(np.count_nonzero(np.abs(points @ n + d) < inlier_m))
+        plane = _oriented(np.append(n / norm, -float(n @ a) / norm))
+        if in_front is not None and in_front[0] @ plane[:3] + plane[3] < in_front[1]:
+            continue
+        count = int(np.count_nonzero(np.abs(points @ plane[:3] + plane[3]) < inlier_m))
         if count > best_count:
-            best, best_count = np.append(n, d), count
+            best, best_count = plane, count
     if best is None:
         raise Reject("mask: no support plane found in the depth")
     inliers = points[np.abs(points @ best[:3] + best[3]) < inlier_m]
     centroid = inliers.mean(axis=0)  # refine by least squares on the inliers
     n = np.linalg.svd(inliers - centroid)[2][-1]
-    plane = np.append(n, -float(n @ centroid))
+    refined = _oriented(np.append(n, -float(n @ centroid)))
+    if in_front is not None and in_front[0] @ refined[:3] + refined[3] < in_front[1]:
+        return best
+    return refined
+
+
+def _oriented(plane: np.ndarray) -> np.ndarray:
     return plane if plane[3] > 0 else -plane
 
 
@@ -118,7 +127,7 @@ class DepthGrabCutMask(Backend):
         region = touched_component(free & (height > cfg.min_height_m), grasp, points, tips)
         if region is None:
             raise Reject("mask: no object above the support surface between the grasping fingertips")
-        region = self._peel_supporting_face(region, points, free, grasp, tips)
+        region, height = self._peel_supporting_face(region, points, free, grasp, tips, height, k.fx)
         region = grow_into(region, free & (height > cfg.grow_height_m), cfg.grow_px)
         region = self._refine(region, depth, height, hand_p, decode_rgb(record.rgb_p))
         return [MaskRecord(**record.model_dump(), mask_p=encode_mask(region), mask_source=self.name)]
@@ -139,10 +148,10 @@ class DepthGrabCutMask(Backend):
         height[depth <= 0] = 0.0
         return height
 
-    def _fit_plane(self, pts: np.ndarray) -> np.ndarray:
+    def _fit_plane(self, pts: np.ndarray, in_front: tuple[np.ndarray, float] | None = None) -> np.ndarray:
         rng = np.random.default_rng(self.config.seed)
         sample = pts[rng.choice(len(pts), min(len(pts), 4000), replace=False)]
-        return fit_support_plane(sample, self.config.plane_inlier_m, self.config.ransac_iters, rng)
+        return fit_support_plane(sample, self.config.plane_inlier_m, self.config.ransac_iters, rng, in_front)
 
     def _tips_at_contact(self, record: DepthRecord) -> np.ndarray:
         hand_c = hands_by_frame(record, record.hand_side).get(record.contact_frame)
@@ -159,25 +168,36 @@ class DepthGrabCutMask(Backend):
         return cv2.dilate(area, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
 
     def _peel_supporting_face(self, region: np.ndarray, points: np.ndarray, free: np.ndarray, grasp: np.ndarray,
-                              tips: np.ndarray) -> np.ndarray:
-        """When the region is mostly one plane (a drawer front, a cabinet door) and the grasp sits in
-        front of that plane, the grasped object is what stands out of it (a handle without a depth
-        jump at its mounts)."""
+                              tips: np.ndarray, height: np.ndarray, fx: float) -> tuple[np.ndarray, np.ndarray]:
+        """When the region is larger than anything a hand grasps whole (a cabinet), the region
+        around the grasp is mostly one plane (a drawer front, a door) and the grasp sits in front of
+        that plane, the grasped object is what stands out of it (a handle
+        without a depth jump at its mounts). Returns the region and the (H, W) height map, metres,
+        above the surface that now supports it (the face, or the table as given)."""
         cfg = self.config
         pts = points[region]
-        if len(pts) < 50:
-            return region
+        seen_area_m2 = float(np.sum(pts[:, 2] ** 2)) / fx ** 2  # each pixel covers (z / fx)^2
+        if len(pts) < 50 or seen_area_m2 < cfg.fixture_area_m2:
+            return region, height  # small enough to be grasped whole
         touching = tips[[np.min(np.linalg.norm(pts[::4] - t, axis=1)) <= cfg.touch_m for t in tips]]
         if len(touching) < 2:
-            return region
-        face = self._fit_plane(pts)
-        on_face = np.abs(pts @ face[:3] + face[3]) < cfg.plane_inlier_m
-        centre_height = float(touching.mean(axis=0) @ face[:3] + face[3])
-        if on_face.mean() < 0.4 or centre_height < cfg.min_height_m:
-            return region
-        height = points @ face[:3] + face[3]
-        handle = touched_component(region & free & (height > cfg.min_height_m), grasp, points, tips)
-        return handle if handle is not None else region
+            return region, height
+        centre = touching.mean(axis=0)
+        local = pts[np.linalg.norm(pts - centre, axis=1) <= cfg.face_radius_m]
+        if len(local) < 50:
+            return region, height
+        try:  # the face around the grasp, in front of which the grasp sits
+            face = self._fit_plane(local, in_front=(centre, cfg.min_height_m))
+        except Reject:
+            return region, height
+        on_face = np.abs(local @ face[:3] + face[3]) < cfg.plane_inlier_m
+        if on_face.mean() < 0.4:
+            return region, height
+        above_face = points @ face[:3] + face[3]
+        handle = touched_component(region & free & (above_face > cfg.min_height_m), grasp, points, tips)
+        if handle is None:
+            return region, height
+        return handle, np.where(region, above_face, height)
 
     def _refine(self, region: np.ndarray, depth: np.ndarray, height: np.ndarray, hand_p: np.ndarray,
                 rgb: np.ndarray) -> np.ndarray:
