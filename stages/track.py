@@ -2,8 +2,8 @@
 
 ``lk``: points sampled on the object in I_p (corners first, then a grid) are followed frame by frame
 with pyramidal Lucas-Kanade and a forward-backward check. Points that fail the check, or that the
-hand covers in the new frame, follow a motion model instead: a homography (or, with few points, a
-partial affine) fitted to the points that are still seen. (CoTracker / SpaTracker register here as
+hand covers in the new frame, follow a motion model instead: the object's motion since I_p
+(identity, a similarity or a homography, whichever the points still seen support) fitted to them. (CoTracker / SpaTracker register here as
 further backends.)
 """
 from __future__ import annotations
@@ -36,19 +36,31 @@ def sample_object_points(gray: np.ndarray, mask: np.ndarray, n: int, rng: np.ran
     return pts.astype(np.float32)
 
 
-def fit_motion(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """3x3 transform mapping src -> dst (N, 2 pixels): a homography when the points spread in 2-D
-    (>= 12 of them, minor-axis spread >= 10 px), else a similarity (thin objects make homographies
-    degenerate), else identity."""
+def fit_motion(src: np.ndarray, dst: np.ndarray, tol_px: float) -> np.ndarray:
+    """3x3 transform mapping src -> dst (N, 2 pixels) for the object's points.
+
+    Candidates: identity (a static object, the usual case before contact), a similarity, and a
+    homography when the points spread in 2-D (>= 12 of them, minor-axis spread >= 10 px; thin
+    objects make homographies degenerate). The one that explains most points within ``tol_px``
+    wins; a richer model must explain clearly more (10 %) to beat a simpler one, because points
+    dragged along by a passing hand would otherwise bend it."""
+    eye = np.eye(3)
+    if len(src) < 3:
+        return eye
+    candidates = [eye]
+    a, _ = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=tol_px)
+    if a is not None:
+        candidates.append(np.vstack([a, [0, 0, 1]]))
     if len(src) >= 12 and np.sqrt(np.linalg.eigvalsh(np.cov(src.T))[0]) >= 10.0:
-        h, _ = cv2.findHomography(src, dst, cv2.RANSAC, 2.0)
+        h, _ = cv2.findHomography(src, dst, cv2.RANSAC, tol_px)
         if h is not None:
-            return h
-    if len(src) >= 3:
-        a, _ = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=2.0)
-        if a is not None:
-            return np.vstack([a, [0, 0, 1]])
-    return np.eye(3)
+            candidates.append(h)
+    best, best_support = eye, -1.0
+    for m in candidates:
+        support = float(np.count_nonzero(np.linalg.norm(apply_motion(m, src) - dst, axis=1) < tol_px))
+        if support > 1.1 * best_support:
+            best, best_support = m, support
+    return best
 
 
 def apply_motion(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -94,16 +106,17 @@ class LucasKanadeTrack(Backend):
             covered = (hand_mask(hand.joints_uv, hand.joints_cam, gray.shape, k.fx, margin_px=2)
                        if hand is not None else np.zeros(gray.shape, bool))
             depth = next(depths)[1] if depths is not None else None
-            pts, occluded = self._step(prev, gray, pts, covered, depth, z_start)
+            pts, occluded = self._step(prev, gray, start, pts, covered, depth, z_start)
             prev = gray
         return [TrackRecord(**record.model_dump(), track_points_p=start.ravel().tolist(),
                             track_points_c=pts.ravel().tolist(), track_occluded=occluded.tolist(),
                             track_source=self.name)]
 
-    def _step(self, prev: np.ndarray, gray: np.ndarray, pts: np.ndarray, covered: np.ndarray,
+    def _step(self, prev: np.ndarray, gray: np.ndarray, start: np.ndarray, pts: np.ndarray, covered: np.ndarray,
               depth: np.ndarray | None, z_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One frame: LK where the forward-backward check passes, nothing covers the point and it
-        moves with the object's dominant motion; that motion (a homography) elsewhere.
+        """One frame. LK moves each point on where the forward-backward check passes and nothing
+        covers it; the object's motion since I_p, fitted to those points (start (N, 2) -> now), moves
+        the others, and the LK points that disagree with it (dragged along by an occluder).
         Returns new (N, 2) points and (N,) occluded."""
         cfg = self.config
         lk = dict(winSize=(cfg.win_px, cfg.win_px), maxLevel=cfg.pyramid_levels,
@@ -117,9 +130,8 @@ class LucasKanadeTrack(Backend):
             z_now = sample_at(depth, pts)
             occluded |= (z_start > 0) & (z_now > 0) & (z_now < z_start - cfg.occlusion_depth_m)
         seen = good & ~occluded
-        motion = fit_motion(pts[seen], nxt[seen])
-        predicted = apply_motion(motion, pts)
-        seen &= np.linalg.norm(nxt - predicted, axis=1) < cfg.motion_tol_px  # dragged along by an occluder
+        predicted = apply_motion(fit_motion(start[seen], nxt[seen], cfg.motion_tol_px), start)
+        seen &= np.linalg.norm(nxt - predicted, axis=1) < cfg.motion_tol_px
         out = np.where(seen[:, None], nxt, predicted)
         return out.astype(np.float32), ~seen
 
