@@ -6,6 +6,7 @@ from typing import Iterator
 
 import numpy as np
 
+from human2afford.geometry import hand_mask
 from human2afford.media import MediaError, iter_depth, iter_frames
 from schemas import ClipRecord, HandAnnotation
 from stages.base import Reject, StageContext
@@ -36,6 +37,17 @@ class Hand:
     side: str
     joints_cam: np.ndarray
     joints_uv: np.ndarray
+
+
+def hand_silhouette(hand: Hand | None, shape: tuple[int, int], fx: float, finger_radius_m: float,
+                    clearance_m: float) -> np.ndarray:
+    """(H, W) bool: the capsule hand drawn from its joints, widened by ``clearance_m`` (metres at the
+    hand's depth) because a real hand is thicker than capsules along its bones. None -> empty."""
+    if hand is None:
+        return np.zeros(shape, bool)
+    z = max(float(np.median(hand.joints_cam[:, 2])), 0.05)
+    margin = int(np.ceil(fx * clearance_m / z))
+    return hand_mask(hand.joints_uv, hand.joints_cam, shape, fx, finger_radius_m, margin)
 
 
 def to_hand(a: HandAnnotation) -> Hand:

@@ -17,11 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from human2afford.config import KeyframesConfig, digest
-from human2afford.geometry import TIPS, backproject, disc_mask, hand_mask, project
+from human2afford.geometry import TIPS, disc_mask, hand_mask, project
 from human2afford.media import encode_rgb
 from schemas import ClipRecord, KeyframeRecord
 from stages.base import Backend, Registry, Reject, Stage
-from stages.common import Hand, Intrinsics, hands_by_frame, intrinsics, iter_depth_frames, read_rgb_frames
+from stages.common import Hand, hand_silhouette, Intrinsics, hands_by_frame, intrinsics, iter_depth_frames, read_rgb_frames
 
 REGISTRY = Registry("keyframes")
 TIP_IDS = tuple(TIPS.values())
@@ -147,8 +147,7 @@ class SidecarKeyframes(Backend):
             in_frame = [(side, by_frame[f]) for side, by_frame in hands.items() if f in by_frame]
             covered = np.zeros(shape, bool)
             for _, hand in in_frame:
-                margin = int(np.ceil(k.fx * cfg.hand_clearance_m / max(float(np.median(hand.joints_cam[:, 2])), 0.05)))
-                covered |= hand_mask(hand.joints_uv, hand.joints_cam, shape, k.fx, cfg.finger_radius_m, margin)
+                covered |= hand_silhouette(hand, shape, k.fx, cfg.finger_radius_m, cfg.hand_clearance_m)
             scene = memory.update(depth, covered)
             for side, hand in in_frame:
                 states[side][f] = FrameState(tuple(

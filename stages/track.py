@@ -12,11 +12,10 @@ import cv2
 import numpy as np
 
 from human2afford.config import TrackConfig
-from human2afford.geometry import hand_mask
 from human2afford.media import decode_depth, decode_mask
 from schemas import PoseRecord, TrackRecord
 from stages.base import Backend, Registry, Reject, Stage
-from stages.common import hands_by_frame, intrinsics, iter_depth_frames, iter_rgb_frames
+from stages.common import hand_silhouette, hands_by_frame, intrinsics, iter_depth_frames, iter_rgb_frames
 
 REGISTRY = Registry("track")
 
@@ -99,25 +98,24 @@ class LucasKanadeTrack(Backend):
         if len(start) == 0:
             raise Reject("track: no object points to track (empty mask)")
         z_start = sample_at(decode_depth(record.depth_p), start)
-        pts, occluded = start.copy(), np.zeros(len(start), bool)
+        pts, lost = start.copy(), np.zeros(len(start), bool)
         for f, rgb in frames:
             gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-            hand = hands.get(f)
-            covered = (hand_mask(hand.joints_uv, hand.joints_cam, gray.shape, k.fx, margin_px=2)
-                       if hand is not None else np.zeros(gray.shape, bool))
+            covered = hand_silhouette(hands.get(f), gray.shape, k.fx, cfg.finger_radius_m, cfg.hand_clearance_m)
             depth = next(depths)[1] if depths is not None else None
-            pts, occluded = self._step(prev, gray, start, pts, covered, depth, z_start)
+            pts, lost = self._step(prev, gray, start, pts, lost, covered, depth, z_start)
             prev = gray
         return [TrackRecord(**record.model_dump(), track_points_p=start.ravel().tolist(),
-                            track_points_c=pts.ravel().tolist(), track_occluded=occluded.tolist(),
+                            track_points_c=pts.ravel().tolist(), track_occluded=lost.tolist(),
                             track_source=self.name)]
 
-    def _step(self, prev: np.ndarray, gray: np.ndarray, start: np.ndarray, pts: np.ndarray, covered: np.ndarray,
-              depth: np.ndarray | None, z_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _step(self, prev: np.ndarray, gray: np.ndarray, start: np.ndarray, pts: np.ndarray, lost: np.ndarray,
+              covered: np.ndarray, depth: np.ndarray | None, z_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One frame. LK moves each point on where the forward-backward check passes and nothing
         covers it; the object's motion since I_p, fitted to those points (start (N, 2) -> now), moves
-        the others, and the LK points that disagree with it (dragged along by an occluder).
-        Returns new (N, 2) points and (N,) occluded."""
+        the others, and the LK points that disagree with it (dragged along by an occluder). A point
+        once ``lost`` (N,) follows the motion from then on: LK restarted from a guessed position
+        behind a hand locks onto the hand. Returns new (N, 2) points and (N,) lost."""
         cfg = self.config
         lk = dict(winSize=(cfg.win_px, cfg.win_px), maxLevel=cfg.pyramid_levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
@@ -129,7 +127,7 @@ class LucasKanadeTrack(Backend):
         if depth is not None:  # something in front of the point now
             z_now = sample_at(depth, pts)
             occluded |= (z_start > 0) & (z_now > 0) & (z_now < z_start - cfg.occlusion_depth_m)
-        seen = good & ~occluded
+        seen = good & ~occluded & ~lost
         predicted = apply_motion(fit_motion(start[seen], nxt[seen], cfg.motion_tol_px), start)
         seen &= np.linalg.norm(nxt - predicted, axis=1) < cfg.motion_tol_px
         out = np.where(seen[:, None], nxt, predicted)

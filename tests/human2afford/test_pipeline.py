@@ -2,7 +2,6 @@
 import json
 import shutil
 
-import pytest
 
 from human2afford.config import load_config
 from human2afford.pipeline import run_pipeline
