@@ -37,12 +37,14 @@ class KeyframesConfig(StageConfig):
     hand_clearance_m: float = Field(0.012, ge=0, description="scene pixels this close to the hand silhouette are not trusted (hand edges)")
     static_tol_m: float = Field(0.005, gt=0, description="a pixel is remembered as static scene when its depth changes less than this between frames")
     rest_speed_m: float = Field(0.0006, gt=0, description="largest change of a joint-to-joint distance per frame for the hand to be at rest")
-    rest_motion_m: float = Field(0.004, gt=0, description="largest fingertip displacement per frame for the hand to be at rest")
+    rest_motion_m: float = Field(0.002, gt=0, description="largest fingertip displacement per frame for the hand to be at rest")
     rest_frames: int = Field(3, ge=1, description="frames the hand must stay at rest for the grasp to count as closed")
     max_gap_s: float = Field(2.0, gt=0, description="pre-contact frame at most this long before contact")
     min_gap_frames: int = Field(1, ge=1)
     contact_region_m: float = Field(0.03, gt=0, description="how far around the touching tips (and between them) the hand must leave the object free in I_p")
     hand_margin_px: int = Field(4, ge=0)
+    occluder_m: float = Field(0.03, gt=0, description="depth this much nearer than the remembered scene is something in front of the object")
+    occluded_fraction_max: float = Field(0.1, ge=0, le=1, description="I_p may have at most this fraction of the contact region covered")
 
 
 class DepthConfig(StageConfig):
@@ -57,6 +59,7 @@ class MaskConfig(StageConfig):
     grow_px: int = Field(10, ge=0, description="how far (pixels) the region may grow")
     touch_m: float = Field(0.03, gt=0, description="a fingertip this close to the region touches it")
     fixture_area_m2: float = Field(0.03, gt=0, description="a region seen larger than this is a fixture (cabinet, drawer) whose handle is the object")
+    reach_m: float = Field(0.05, gt=0, description="the object must come this close to two of the fingertips at I_c")
     face_radius_m: float = Field(0.08, gt=0, description="the face a handle stands out of is fitted within this radius of the grasp")
     seed_radius_m: float = Field(0.015, gt=0)
     grabcut_iters: int = Field(3, ge=0, description="0 disables the colour refinement")

@@ -127,7 +127,7 @@ class SidecarKeyframes(Backend):
                          "object with the hand at rest")
         out = []
         for index, (side, c) in enumerate(sorted(events, key=lambda e: (e[1], e[0]))):
-            p = self._pre_contact_frame(record, hands[side], c, states[side][c], k)
+            p = self._pre_contact_frame(record, hands, side, c, states[side][c], k)
             frames = read_rgb_frames(self.context, record, [p, c])
             out.append(KeyframeRecord(
                 **record.model_dump(),
@@ -144,52 +144,81 @@ class SidecarKeyframes(Backend):
         shape = (record.height, record.width)
         states: dict[str, dict[int, FrameState]] = {side: {} for side in hands}
         for f, depth in iter_depth_frames(self.context, record, range(record.num_frames)):
-            in_frame = [(side, by_frame[f]) for side, by_frame in hands.items() if f in by_frame]
-            covered = np.zeros(shape, bool)
-            for _, hand in in_frame:
-                covered |= hand_silhouette(hand, shape, k.fx, cfg.finger_radius_m, cfg.hand_clearance_m)
-            scene = memory.update(depth, covered)
-            for side, hand in in_frame:
+            scene = memory.update(depth, self._covered(hands, f, shape, k))
+            for side, hand in ((side, by_frame[f]) for side, by_frame in hands.items() if f in by_frame):
                 states[side][f] = FrameState(tuple(
                     tip_touches(hand.joints_cam[t], scene, k, cfg.finger_radius_m, cfg.touch_tol_m,
                                 cfg.occluded_max_m) for t in TIP_IDS))
         return states
 
     def _contact_frames(self, hands: dict[int, Hand], states: dict[int, FrameState]) -> list[int]:
-        """One contact frame per touching spell: the first frame of the spell's first run of at
-        least ``rest_frames`` frames in which the hand neither changes shape nor moves (the grasp
-        has closed and holds); the longest run when none is that long."""
+        """One contact frame per touching spell: the first frame of the first run of at least
+        ``rest_frames`` frames in which the hand neither changes shape nor moves, preferring a run
+        that follows the fingers closing (a shape change since the spell began, or just before it:
+        a hand pausing on its way in is not a grasp); the longest run when none is that long."""
         cfg = self.config
         events = []
         for spell in _runs([f for f in sorted(states) if states[f].contact]):
-            resting = [f for f in spell if f + 1 in hands
-                       and shape_change(hands[f], hands[f + 1]) <= cfg.rest_speed_m
+            changing = {f for f in range(spell[0] - cfg.rest_frames, spell[-1] + 1)
+                        if f in hands and f + 1 in hands and shape_change(hands[f], hands[f + 1]) > cfg.rest_speed_m}
+            resting = [f for f in spell if f + 1 in hands and f not in changing
                        and tip_motion(hands[f], hands[f + 1]) <= cfg.rest_motion_m]
             runs = _runs(resting)
-            if runs:
-                long_enough = [r for r in runs if len(r) >= cfg.rest_frames]
-                events.append(long_enough[0][0] if long_enough else max(runs, key=len)[0])
+            if not runs:
+                continue
+            long_enough = [r for r in runs if len(r) >= cfg.rest_frames]
+            after_closing = [r for r in long_enough if any(f < r[0] for f in changing)]
+            events.append((after_closing or long_enough or [max(runs, key=len)])[0][0])
         return events
 
-    def _pre_contact_frame(self, record: ClipRecord, hands: dict[int, Hand], c: int, state: FrameState,
-                           k: Intrinsics) -> int:
-        """The latest frame before ``c`` in which the hand leaves the contact region free: the
-        capsule through the tips that touch at ``c``, widened by ``contact_region_m``."""
+    def _pre_contact_frame(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], side: str, c: int,
+                           state: FrameState, k: Intrinsics) -> int:
+        """The latest frame before ``c`` in which the contact region is in plain view: the hand
+        leaves it free (the capsule through the tips that touch at ``c``, widened by
+        ``contact_region_m``) and nothing else (an arm) stands in front of the scene remembered
+        there at ``c``."""
         cfg = self.config
         touching = [t for t, on in zip(TIP_IDS, state.touching) if on]
-        tips = hands[c].joints_cam[touching]
+        tips = hands[side][c].joints_cam[touching]
         radius_px = k.fx * cfg.contact_region_m / max(float(tips[:, 2].mean()), 0.05)
         shape = (record.height, record.width)
         region = disc_mask(shape, np.array([project(t, *k.as_tuple()) for t in tips]), radius_px)
         earliest = max(0, c - int(round(cfg.max_gap_s * record.fps)))
+        scene, seen = self._scene_at(record, hands, c, k, region, earliest)
         for p in range(c - cfg.min_gap_frames, earliest - 1, -1):
-            hand = hands.get(p)
-            if hand is None:
-                return p  # no hand annotated in this frame: nothing in view occludes the object
-            silhouette = hand_mask(hand.joints_uv, hand.joints_cam, shape, k.fx, cfg.finger_radius_m, cfg.hand_margin_px)
-            if not (silhouette & region).any():
+            hand = hands[side].get(p)
+            if hand is not None:
+                silhouette = hand_mask(hand.joints_uv, hand.joints_cam, shape, k.fx, cfg.finger_radius_m,
+                                       cfg.hand_margin_px)
+                if (silhouette & region).any():
+                    continue
+            z = seen[p]
+            in_front = (z > 0) & (scene > 0) & (z < scene - cfg.occluder_m)
+            if in_front.mean() <= cfg.occluded_fraction_max:
                 return p
-        raise Reject(f"no pre-contact frame within {cfg.max_gap_s:g} s of contact (frame {c})")
+        raise Reject(f"no pre-contact frame within {cfg.max_gap_s:g} s of contact (frame {c}) "
+                     "with the contact region in view")
+
+    def _scene_at(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], c: int, k: Intrinsics,
+                  region: np.ndarray, earliest: int) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+        """The remembered scene at frame ``c`` over ``region`` (R,) metres, and each frame's depth
+        there from ``earliest`` on, (R,) metres per frame."""
+        cfg = self.config
+        memory = SceneMemory(cfg.static_tol_m)
+        seen = {}
+        for f, depth in iter_depth_frames(self.context, record, range(c + 1)):
+            memory.update(depth, self._covered(hands, f, depth.shape, k))
+            if f >= earliest:
+                seen[f] = depth[region]
+        return memory.depth[region], seen
+
+    def _covered(self, hands: dict[str, dict[int, Hand]], f: int, shape: tuple[int, int], k: Intrinsics) -> np.ndarray:
+        """(H, W) bool: every annotated hand in frame ``f``, widened by ``hand_clearance_m``."""
+        covered = np.zeros(shape, bool)
+        for by_frame in hands.values():
+            covered |= hand_silhouette(by_frame.get(f), shape, k.fx, self.config.finger_radius_m,
+                                       self.config.hand_clearance_m)
+        return covered
 
 
 def _runs(frames: list[int]) -> list[list[int]]:

@@ -83,9 +83,11 @@ def fill_holes(mask: np.ndarray) -> np.ndarray:
     return mask | holes
 
 
-def touched_component(candidate: np.ndarray, area: np.ndarray, points: np.ndarray, tips: np.ndarray) -> np.ndarray | None:
+def touched_component(candidate: np.ndarray, area: np.ndarray, points: np.ndarray, tips: np.ndarray,
+                      reach_m: float) -> np.ndarray | None:
     """Of the 4-connected components of ``candidate`` seen inside ``area``, the one the fingertips
-    (T, 3) touch: smallest sum of the two nearest tips' 3-D distances to its (H, W, 3) points."""
+    (T, 3) touch: smallest sum of the two nearest tips' 3-D distances to its (H, W, 3) points, both
+    within ``reach_m``. None when no component is that close (the object is hidden)."""
     count, labels = cv2.connectedComponents(candidate.astype(np.uint8), connectivity=4)
     best, best_cost = None, np.inf
     for label in np.unique(labels[area & candidate]):
@@ -95,7 +97,7 @@ def touched_component(candidate: np.ndarray, area: np.ndarray, points: np.ndarra
         pts = pts[:: max(1, len(pts) // 3000)]
         dists = sorted(float(np.min(np.linalg.norm(pts - t, axis=1))) for t in tips)
         cost = dists[0] + dists[1]
-        if cost < best_cost:
+        if dists[1] <= reach_m and cost < best_cost:
             best, best_cost = labels == label, cost
     return best
 
@@ -124,9 +126,9 @@ class DepthGrabCutMask(Backend):
         free = (depth > 0) & ~hand_p & ~depth_edges(depth, cfg.edge_jump_m)
         tips = self._tips_at_contact(record)
         grasp = self._grasp_area(tips, k, depth.shape)
-        region = touched_component(free & (height > cfg.min_height_m), grasp, points, tips)
+        region = touched_component(free & (height > cfg.min_height_m), grasp, points, tips, cfg.reach_m)
         if region is None:
-            raise Reject("mask: no object above the support surface between the grasping fingertips")
+            raise Reject("mask: no object above the support surface where the fingertips close (hidden or absent in I_p)")
         region, height = self._peel_supporting_face(region, points, free, grasp, tips, height, k.fx)
         region = grow_into(region, free & (height > cfg.grow_height_m), cfg.grow_px)
         region = self._refine(region, depth, height, hand_p, decode_rgb(record.rgb_p))
@@ -194,7 +196,7 @@ class DepthGrabCutMask(Backend):
         if on_face.mean() < 0.4:
             return region, height
         above_face = points @ face[:3] + face[3]
-        handle = touched_component(region & free & (above_face > cfg.min_height_m), grasp, points, tips)
+        handle = touched_component(region & free & (above_face > cfg.min_height_m), grasp, points, tips, cfg.reach_m)
         if handle is None:
             return region, height
         return handle, np.where(region, above_face, height)

@@ -1,0 +1,151 @@
+"""keyframes: contact / pre-contact frames from sidecar hands and depth, and every reject path.
+
+Reject paths (stages/keyframes.py and the stages/common.py helpers it calls):
+- unsupported: no sidecar hands; no sidecar depth (-> "no keyframes backend for this clip (...)")
+- intrinsics(): no camera intrinsics
+- no contact (two tips never touch with the hand at rest)
+- no pre-contact frame within max_gap_s of contact
+- iter_depth_frames(): sidecar depth unreadable / too short ("sidecar depth: ...")
+- read_rgb_frames(): video frames missing ("video: ...")
+(iter_depth_frames' own "no depth" reject cannot fire here: unsupported() catches it first.)
+"""
+import numpy as np
+import pytest
+
+from human2afford.media import decode_rgb, read_frames
+from stages.keyframes import KeyframesStage
+from tests.helpers import write_video
+from tests.stages.chain import (CLIPS, SIZE, assert_rejected_in_isolation, assert_unknown_backend_lists_known,
+                                load_depth, mutate, run_stage, write_depth_npz)
+
+STAGE = "keyframes"
+
+
+def _run(chain, records, **config):
+    return run_stage(KeyframesStage, chain.context, records, **config)
+
+
+def test_contact_frame_matches_ground_truth(chain):
+    clips = chain.input_of(STAGE)
+    result = _run(chain, clips)
+    assert result.rejects == []
+    assert len(result.outputs) == CLIPS  # one contact event per synthetic clip
+    for ev, clip in zip(result.outputs, clips):
+        gt = chain.gt_of(ev)
+        assert ev.clip_id == clip.clip_id
+        assert ev.contact_frame == gt["contact_frame"]
+        assert ev.hand_side == gt["hand_side"]
+        # I_p precedes I_c, within max_gap_s (2 s), and before the object is lifted
+        assert 0 < ev.contact_frame - ev.pre_contact_frame <= round(2.0 * clip.fps)
+        assert ev.pre_contact_frame < gt["lift_start_frame"]
+        assert (ev.event_index, ev.keyframe_source) == (0, "sidecar")
+        # the PNGs are exactly the clip's decoded frames p and c
+        frames = read_frames(clip.clip_uri, [ev.pre_contact_frame, ev.contact_frame])
+        assert np.array_equal(decode_rgb(ev.rgb_p), frames[ev.pre_contact_frame])
+        assert np.array_equal(decode_rgb(ev.rgb_c), frames[ev.contact_frame])
+    # event ids are deterministic (resume relies on them) and distinct per clip
+    again = _run(chain, clips[:1]).outputs[0]
+    assert again.event_id == result.outputs[0].event_id
+    assert len({ev.event_id for ev in result.outputs}) == CLIPS
+
+
+def test_no_sidecar_hands_has_no_backend(chain):
+    good = chain.record(STAGE, 0)
+    bad = mutate(good, hands=[])
+    rej = assert_rejected_in_isolation(_run(chain, [bad, good]), STAGE, bad, good,
+                                       "no keyframes backend for this clip", "sidecar: needs sidecar hands")
+    assert rej.event_id is None
+
+
+def test_no_sidecar_depth_has_no_backend(chain):
+    good = chain.record(STAGE, 1)
+    bad = mutate(good, depth_uri=None)
+    assert_rejected_in_isolation(_run(chain, [bad, good]), STAGE, bad, good,
+                                 "no keyframes backend for this clip", "sidecar: needs sidecar depth")
+
+
+@pytest.mark.parametrize("missing", ["fx", "cy"])
+def test_missing_intrinsics(chain, missing):
+    good = chain.record(STAGE, 2)
+    bad = mutate(good, **{missing: None})
+    assert_rejected_in_isolation(_run(chain, [bad, good]), STAGE, bad, good, "no camera intrinsics")
+
+
+def _approach_only(rec, gt):
+    """The annotations stop before the hand reaches the object."""
+    return [h.model_dump() for h in rec.hands if h.frame < gt["phases"]["approach"][1] - 4]
+
+
+def _hovering(rec, gt):
+    """The same hand motion 15 cm nearer the camera: the tips never reach any surface."""
+    out = []
+    for h in rec.hands:
+        d = h.model_dump()
+        cam = np.asarray(d["joints_cam"]).reshape(21, 3)
+        cam[:, 2] -= 0.15
+        d["joints_cam"] = cam.ravel().tolist()
+        out.append(d)
+    return out
+
+
+@pytest.mark.parametrize("make_hands", [_approach_only, _hovering], ids=["approach-only", "hovering"])
+def test_no_contact(chain, make_hands):
+    good = chain.record(STAGE, 0)
+    bad = mutate(good, hands=make_hands(good, chain.gt_of(good)))
+    assert bad.hands  # still has hands: the sidecar backend takes it and finds no grasp
+    assert_rejected_in_isolation(_run(chain, [bad, good]), STAGE, bad, good,
+                                 "no contact", "two of the thumb/index/middle tips touch")
+
+
+def test_no_pre_contact_frame_within_max_gap(chain):
+    good = chain.record(STAGE, 1)
+    gt = chain.gt_of(good)
+    bad = mutate(good)
+    # at 0.01 s no earlier frame is near enough; the same config rejects the good clip too, so the
+    # batch is split: the bad one with the tight gap, the good one with the default
+    result = _run(chain, [bad], max_gap_s=0.01)
+    assert result.outputs == []
+    (rej,) = result.rejects
+    assert rej.stage == STAGE
+    assert rej.reason == f"no pre-contact frame within 0.01 s of contact (frame {gt['contact_frame']})"
+
+
+def test_hand_already_on_object_from_the_first_frame(chain):
+    """The clip starts with the hand holding the object: no frame before contact leaves it free."""
+    good = chain.record(STAGE, 2)
+    c = chain.gt_of(good)["contact_frame"]
+    (grip,) = [h.model_dump() for h in good.hands if h.frame == c]
+    hands = [dict(grip, frame=f) for f in range(c + 1)] + [h.model_dump() for h in good.hands if h.frame > c]
+    bad = mutate(good, hands=hands)
+    rej = assert_rejected_in_isolation(_run(chain, [bad, good]), STAGE, bad, good)
+    assert rej.reason.startswith(("no pre-contact frame within 2 s of contact", "no contact:")), rej.reason
+
+
+def test_depth_shorter_than_the_clip(chain, tmp_path):
+    good = chain.record(STAGE, 0)
+    short = write_depth_npz(tmp_path / "short.depth.npz", load_depth(good.depth_uri)[:10])
+    bad = mutate(good, depth_uri=short)
+    assert_rejected_in_isolation(_run(chain, [bad, good]), STAGE, bad, good,
+                                 "sidecar depth:", "depth has 10 frames; frame 10 requested")
+
+
+def test_depth_file_not_an_npz(chain, tmp_path):
+    good = chain.record(STAGE, 0)
+    junk = tmp_path / "junk.depth.npz"
+    junk.write_bytes(b"not a zip archive" * 10)
+    bad = mutate(good, depth_uri=str(junk))
+    assert_rejected_in_isolation(_run(chain, [bad, good]), STAGE, bad, good,
+                                 "sidecar depth:", "not an .npz archive")
+
+
+def test_video_shorter_than_its_depth(chain, tmp_path):
+    """The video lost frames after ingest (replaced by a 6-frame one): the key frames cannot be read."""
+    good = chain.record(STAGE, 1)
+    short = write_video(tmp_path / "short.mp4", frames=6, size=SIZE)
+    bad = mutate(good, clip_uri=str(short))
+    assert_rejected_in_isolation(_run(chain, [bad, good]), STAGE, bad, good,
+                                 "video:", "past the decodable end (6 frames)")
+
+
+def test_unknown_backend(chain):
+    assert_unknown_backend_lists_known(KeyframesStage, chain.context)
