@@ -1,14 +1,20 @@
 """Key frames: the contact frame I_c (the grasp closes) and the pre-contact frame I_p.
 
-Annotated path (``sidecar``): given hand joints and sensor depth. I_c is the frame in which the grasp
-closes: at least two of the thumb/index/middle tips are on the object's surface, and the hand has
-come to rest against it: within each spell of touching frames, the first frame of the longest run
-of frames in which the hand's shape does not change (distances between joints, so camera motion
-does not matter; the approach ends and the closing fingers change shape, the hold does not). A tip is on the surface when non-hand depth points lie
-within ``finger_radius + touch_tol`` of it, or when it is hidden behind a surface at most
-``occluded_max_m`` in front of it (the far finger of a side grasp touches a face the camera cannot
-see). I_p is the latest earlier frame, at most ``max_gap_s`` before, in which the hand leaves a disc
-of ``contact_region_m`` around the touching tips free.
+Annotated path (``sidecar``): given hand joints and sensor depth.
+
+- The scene is remembered: each pixel keeps the farthest depth at which it was seen static and
+  clear of the hand (``SceneMemory``), so the surface the fingers close on is known even when the
+  hand hides it at contact.
+- A tip touches when remembered scene lies within ``finger_radius + touch_tol`` of it across the
+  image, at most that far behind it and at most ``occluded_max_m`` in front of it (the far finger
+  of a side grasp is on a face the camera cannot see).
+- I_c: within each spell of frames where two of thumb/index/middle touch, the first frame of the
+  first run of ``rest_frames`` frames in which the hand neither changes shape (joint-to-joint
+  distances) nor moves, preferring a run that follows the fingers closing. Several spells (and
+  both hands) give several contact events.
+- I_p: the latest earlier frame, at most ``max_gap_s`` before, in which the hand leaves the
+  region around the touching tips free and nothing (an arm) stands in front of the remembered scene
+  there.
 """
 from __future__ import annotations
 

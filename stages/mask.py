@@ -226,6 +226,7 @@ class DepthGrabCutMask(Backend):
         gc[support[y0:y1, x0:x1] | hand_p[y0:y1, x0:x1]] = cv2.GC_BGD
         bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
         bgr = np.ascontiguousarray(rgb[y0:y1, x0:x1, ::-1])
+        cv2.setRNGSeed(self.config.seed)  # GrabCut's k-means draws from OpenCV's global RNG: same input, same mask
         try:
             cv2.grabCut(bgr, gc, None, bgd, fgd, self.config.grabcut_iters, cv2.GC_INIT_WITH_MASK)
         except cv2.error:

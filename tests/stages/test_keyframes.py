@@ -4,7 +4,7 @@ Reject paths (stages/keyframes.py and the stages/common.py helpers it calls):
 - unsupported: no sidecar hands; no sidecar depth (-> "no keyframes backend for this clip (...)")
 - intrinsics(): no camera intrinsics
 - no contact (two tips never touch with the hand at rest)
-- no pre-contact frame within max_gap_s of contact
+- no pre-contact frame within max_gap_s of contact (none, or the contact region hidden by an occluder)
 - iter_depth_frames(): sidecar depth unreadable / too short ("sidecar depth: ...")
 - read_rgb_frames(): video frames missing ("video: ...")
 (iter_depth_frames' own "no depth" reject cannot fire here: unsupported() catches it first.)
@@ -12,7 +12,7 @@ Reject paths (stages/keyframes.py and the stages/common.py helpers it calls):
 import numpy as np
 import pytest
 
-from human2afford.media import decode_rgb, read_frames
+from human2afford.media import decode_rgb, read_frames, to_metres
 from stages.keyframes import KeyframesStage
 from tests.helpers import write_video
 from tests.stages.chain import (CLIPS, SIZE, assert_rejected_in_isolation, assert_unknown_backend_lists_known,
@@ -98,27 +98,40 @@ def test_no_contact(chain, make_hands):
 
 
 def test_no_pre_contact_frame_within_max_gap(chain):
+    """Frame timing says 5 s per frame: no earlier frame lies within max_gap_s (2 s) of contact."""
     good = chain.record(STAGE, 1)
-    gt = chain.gt_of(good)
-    bad = mutate(good)
-    # at 0.01 s no earlier frame is near enough; the same config rejects the good clip too, so the
-    # batch is split: the bad one with the tight gap, the good one with the default
-    result = _run(chain, [bad], max_gap_s=0.01)
+    c = chain.gt_of(good)["contact_frame"]
+    bad = mutate(good, fps=0.2)
+    assert_rejected_in_isolation(_run(chain, [bad, good]), STAGE, bad, good,
+                                 "no pre-contact frame within 2 s of contact", f"(frame {c})")
+
+
+def test_max_gap_config_bounds_the_pre_contact_search(chain):
+    good = chain.record(STAGE, 0)
+    result = _run(chain, [good], max_gap_s=0.01)
     assert result.outputs == []
     (rej,) = result.rejects
-    assert rej.stage == STAGE
-    assert rej.reason == f"no pre-contact frame within 0.01 s of contact (frame {gt['contact_frame']})"
+    assert rej.stage == STAGE and "no pre-contact frame within 0.01 s of contact" in rej.reason
 
 
-def test_hand_already_on_object_from_the_first_frame(chain):
-    """The clip starts with the hand holding the object: no frame before contact leaves it free."""
-    good = chain.record(STAGE, 2)
-    c = chain.gt_of(good)["contact_frame"]
-    (grip,) = [h.model_dump() for h in good.hands if h.frame == c]
-    hands = [dict(grip, frame=f) for f in range(c + 1)] + [h.model_dump() for h in good.hands if h.frame > c]
-    bad = mutate(good, hands=hands)
-    rej = assert_rejected_in_isolation(_run(chain, [bad, good]), STAGE, bad, good)
-    assert rej.reason.startswith(("no pre-contact frame within 2 s of contact", "no contact:")), rej.reason
+def test_contact_region_hidden_by_an_occluder_before_contact(chain, tmp_path):
+    """Something (an arm) stands 10 cm in front of the grasped part in every frame of the last
+    second before contact: the hand leaves it free, but it is not in view, so no I_p."""
+    good = chain.record(STAGE, 0)
+    gt = chain.gt_of(good)
+    c = gt["contact_frame"]
+    depth = np.stack([to_metres(d) for d in load_depth(good.depth_uri)])
+    tips = np.array(list(gt["fingertips_uv_contact"].values()))
+    (u0, v0), (u1, v1) = np.maximum(tips.min(0) - 30, 0).astype(int), np.ceil(tips.max(0) + 30).astype(int)
+    first = c - round(1.0 * good.fps)
+    assert first > 0  # frames before that show the object, so the scene behind the occluder is known
+    box = depth[first:c, v0:v1, u0:u1]
+    box[box > 0] -= 0.10
+    bad = mutate(good, depth_uri=write_depth_npz(tmp_path / "occluded.depth.npz", depth))
+    result = _run(chain, [bad, good], max_gap_s=1.0)
+    assert_rejected_in_isolation(result, STAGE, bad, good, "no pre-contact frame within 1 s", f"(frame {c})",
+                                 "contact region in view")
+    assert result.outputs[0].contact_frame == c
 
 
 def test_depth_shorter_than_the_clip(chain, tmp_path):
