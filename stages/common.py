@@ -73,6 +73,8 @@ def iter_depth_frames(context: StageContext, record: ClipRecord, frames) -> Iter
             yield from iter_depth(f, frames)
     except MediaError as e:
         raise Reject(f"sidecar depth: {e}") from None
+    except OSError as e:  # gone or unreadable since ingest
+        raise Reject(f"sidecar depth unreadable: {type(e).__name__}") from None
 
 
 def read_depth_frames(context: StageContext, record: ClipRecord, frames) -> dict[int, np.ndarray]:
@@ -86,6 +88,8 @@ def iter_rgb_frames(context: StageContext, record: ClipRecord, frames) -> Iterat
             yield from iter_frames(f, frames)
     except MediaError as e:
         raise Reject(f"video: {e}") from None
+    except OSError as e:  # gone or unreadable since ingest
+        raise Reject(f"video unreadable: {type(e).__name__}") from None
 
 
 def read_rgb_frames(context: StageContext, record: ClipRecord, frames) -> dict[int, np.ndarray]:

@@ -25,6 +25,8 @@ REGISTRY = Registry("contact")
 
 def gmm_centre(points: np.ndarray, max_k: int, seed: int) -> tuple[np.ndarray, int]:
     """(N, 2) points -> (mean of the K Gaussian means (2,), K), K chosen by BIC."""
+    if len(points) < 2:  # a mixture needs two samples; one point is its own centre
+        return points.mean(axis=0), 1
     best, best_bic = None, np.inf
     for k in range(1, min(max_k, len(points)) + 1):
         with warnings.catch_warnings():

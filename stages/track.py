@@ -35,31 +35,49 @@ def sample_object_points(gray: np.ndarray, mask: np.ndarray, n: int, rng: np.ran
     return pts.astype(np.float32)
 
 
-def fit_motion(src: np.ndarray, dst: np.ndarray, tol_px: float) -> np.ndarray:
+def fit_motion(src: np.ndarray, dst: np.ndarray, tol_px: float, previous: np.ndarray, min_points: int,
+               extent: np.ndarray) -> np.ndarray:
     """3x3 transform mapping src -> dst (N, 2 pixels) for the object's points.
 
-    Candidates: identity (a static object, the usual case before contact), a similarity, and a
-    homography when the points spread in 2-D (>= 12 of them, minor-axis spread >= 10 px; thin
-    objects make homographies degenerate). The one that explains most points within ``tol_px``
-    wins; a richer model must explain clearly more (10 %) to beat a simpler one, because points
-    dragged along by a passing hand would otherwise bend it."""
-    eye = np.eye(3)
-    if len(src) < 3:
-        return eye
-    candidates = [eye]
-    a, _ = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=tol_px)
-    if a is not None:
-        candidates.append(np.vstack([a, [0, 0, 1]]))
-    if len(src) >= 12 and np.sqrt(np.linalg.eigvalsh(np.cov(src.T))[0]) >= 10.0:
-        h, _ = cv2.findHomography(src, dst, cv2.RANSAC, tol_px)
-        if h is not None:
-            candidates.append(h)
-    best, best_support = eye, -1.0
-    for m in candidates:
-        support = float(np.count_nonzero(np.linalg.norm(apply_motion(m, src) - dst, axis=1) < tol_px))
-        if support > 1.1 * best_support:
+    Candidates, simplest first: the previous frame's motion (identity at the start: a static object,
+    the usual case before contact), identity, a translation, a similarity when the points still
+    span half the object's major ``extent`` (2,) (standard deviations, pixels, of all its points:
+    a cluster at one end extrapolates rotation and scale badly), and a homography when they span
+    half of both axes (>= 12 points). A later candidate replaces the best so far only when it
+    explains at least ``min_points`` points within ``tol_px`` and 10 % more than the best: a few
+    points dragged along by a passing hand would otherwise bend the motion of the whole object."""
+    candidates = [previous, np.eye(3)]
+    if len(src) >= min_points:
+        shift = np.median(dst - src, axis=0)
+        candidates.append(np.array([[1, 0, shift[0]], [0, 1, shift[1]], [0, 0, 1]], np.float64))
+        spread = point_extent(src)
+        if spread[1] >= 0.5 * extent[1]:
+            a, _ = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=tol_px)
+            if a is not None:
+                candidates.append(np.vstack([a, [0, 0, 1]]))
+        if len(src) >= 12 and spread[0] >= max(10.0, 0.5 * extent[0]) and spread[1] >= 0.5 * extent[1]:
+            h, _ = cv2.findHomography(src, dst, cv2.RANSAC, tol_px)
+            if h is not None:
+                candidates.append(h)
+    best, best_support = previous, _support(previous, src, dst, tol_px)
+    for m in candidates[1:]:
+        support = _support(m, src, dst, tol_px)
+        if support >= min_points and support > 1.1 * best_support:
             best, best_support = m, support
     return best
+
+
+def point_extent(pts: np.ndarray) -> np.ndarray:
+    """(2,) standard deviations (minor, major) of (N, 2) points, pixels."""
+    if len(pts) < 2:
+        return np.zeros(2)
+    return np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(pts.T)), 0))
+
+
+def _support(m: np.ndarray, src: np.ndarray, dst: np.ndarray, tol_px: float) -> int:
+    if not len(src):
+        return 0
+    return int(np.count_nonzero(np.linalg.norm(apply_motion(m, src) - dst, axis=1) < tol_px))
 
 
 def apply_motion(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -98,24 +116,25 @@ class LucasKanadeTrack(Backend):
         if len(start) == 0:
             raise Reject("track: no object points to track (empty mask)")
         z_start = sample_at(decode_depth(record.depth_p), start)
-        pts, lost = start.copy(), np.zeros(len(start), bool)
+        pts, lost, motion = start.copy(), np.zeros(len(start), bool), np.eye(3)
         for f, rgb in frames:
             gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
             covered = hand_silhouette(hands.get(f), gray.shape, k.fx, cfg.finger_radius_m, cfg.hand_clearance_m)
             depth = next(depths)[1] if depths is not None else None
-            pts, lost = self._step(prev, gray, start, pts, lost, covered, depth, z_start)
+            pts, lost, motion = self._step(prev, gray, start, pts, lost, motion, covered, depth, z_start)
             prev = gray
         return [TrackRecord(**record.model_dump(), track_points_p=start.ravel().tolist(),
                             track_points_c=pts.ravel().tolist(), track_occluded=lost.tolist(),
                             track_source=self.name)]
 
     def _step(self, prev: np.ndarray, gray: np.ndarray, start: np.ndarray, pts: np.ndarray, lost: np.ndarray,
-              covered: np.ndarray, depth: np.ndarray | None, z_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+              motion: np.ndarray, covered: np.ndarray, depth: np.ndarray | None, z_start: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One frame. LK moves each point on where the forward-backward check passes and nothing
         covers it; the object's motion since I_p, fitted to those points (start (N, 2) -> now), moves
         the others, and the LK points that disagree with it (dragged along by an occluder). A point
         once ``lost`` (N,) follows the motion from then on: LK restarted from a guessed position
-        behind a hand locks onto the hand. Returns new (N, 2) points and (N,) lost."""
+        behind a hand locks onto the hand. Returns new (N, 2) points, (N,) lost and the 3x3 motion."""
         cfg = self.config
         lk = dict(winSize=(cfg.win_px, cfg.win_px), maxLevel=cfg.pyramid_levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
@@ -128,10 +147,12 @@ class LucasKanadeTrack(Backend):
             z_now = sample_at(depth, pts)
             occluded |= (z_start > 0) & (z_now > 0) & (z_now < z_start - cfg.occlusion_depth_m)
         seen = good & ~occluded & ~lost
-        predicted = apply_motion(fit_motion(start[seen], nxt[seen], cfg.motion_tol_px), start)
+        motion = fit_motion(start[seen], nxt[seen], cfg.motion_tol_px, motion, cfg.min_motion_points,
+                            point_extent(start))
+        predicted = apply_motion(motion, start)
         seen &= np.linalg.norm(nxt - predicted, axis=1) < cfg.motion_tol_px
         out = np.where(seen[:, None], nxt, predicted)
-        return out.astype(np.float32), ~seen
+        return out.astype(np.float32), ~seen, motion
 
 
 class TrackStage(Stage):

@@ -5,7 +5,7 @@ import shutil
 
 from human2afford.config import load_config
 from human2afford.pipeline import run_pipeline
-from human2afford.scoring import load_dataset_rows, score_dataset
+from human2afford.scoring import format_score, load_dataset_rows, score_dataset
 
 
 from tests.helpers import dataset_rows as _dataset, marker_times as _markers
@@ -26,9 +26,7 @@ def test_run_yields_samples_and_a_report(serial_run, synth_clips):
 def test_samples_score_against_ground_truth(serial_run, synth_clips):
     out, _ = serial_run
     score = score_dataset(load_dataset_rows(out), synth_clips)
-    assert score["finger_pair_acc"] >= 0.66
-    assert score["rot_err_deg_median"] <= 5.0
-    assert score["mask_iou_median"] >= 0.8
+    assert score["all_passed"], format_score(score)  # the thresholds, on 3 clips
 
 
 def test_rerun_skips_everything_and_changes_nothing(serial_run, synth_clips):
