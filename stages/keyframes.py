@@ -158,23 +158,29 @@ class SidecarKeyframes(Backend):
         return states
 
     def _contact_frames(self, hands: dict[int, Hand], states: dict[int, FrameState]) -> list[int]:
-        """One contact frame per touching spell: the first frame of the first run of at least
-        ``rest_frames`` frames in which the hand neither changes shape nor moves, preferring a run
-        that follows the fingers closing (a shape change since the spell began, or just before it:
-        a hand pausing on its way in is not a grasp); the longest run when none is that long."""
+        """One contact frame per touching spell: the first frame of the first run of frames in which
+        the hand neither changes shape nor moves. Runs of at least ``rest_frames`` that follow the
+        fingers closing (a shape change since the spell began, or just before it: a hand pausing
+        on its way in is not a grasp) come first, then any long enough, then any after closing,
+        then the longest; with no resting frame at all, the frame where the hand moves least."""
         cfg = self.config
         events = []
         for spell in _runs([f for f in sorted(states) if states[f].contact]):
-            changing = {f for f in range(spell[0] - cfg.rest_frames, spell[-1] + 1)
-                        if f in hands and f + 1 in hands and shape_change(hands[f], hands[f + 1]) > cfg.rest_speed_m}
-            resting = [f for f in spell if f + 1 in hands and f not in changing
-                       and tip_motion(hands[f], hands[f + 1]) <= cfg.rest_motion_m]
+            steps = {f: (shape_change(hands[f], hands[f + 1]), tip_motion(hands[f], hands[f + 1]))
+                     for f in range(spell[0] - cfg.rest_frames, spell[-1] + 1) if f in hands and f + 1 in hands}
+            changing = {f for f, (shape, _) in steps.items() if shape > cfg.rest_speed_m}
+            resting = [f for f in spell if f in steps and f not in changing and steps[f][1] <= cfg.rest_motion_m]
             runs = _runs(resting)
             if not runs:
+                moving = [f for f in spell if f in steps]
+                if moving:
+                    events.append(min(moving, key=lambda f: steps[f][0] / cfg.rest_speed_m + steps[f][1] / cfg.rest_motion_m))
                 continue
             long_enough = [r for r in runs if len(r) >= cfg.rest_frames]
-            after_closing = [r for r in long_enough if any(f < r[0] for f in changing)]
-            events.append((after_closing or long_enough or [max(runs, key=len)])[0][0])
+            after_closing = [r for r in runs if any(f < r[0] for f in changing)]
+            preferred = ([r for r in long_enough if r in after_closing] or long_enough or after_closing
+                         or [max(runs, key=len)])
+            events.append(preferred[0][0])
         return events
 
     def _pre_contact_frame(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], side: str, c: int,
