@@ -1,0 +1,129 @@
+"""A folder of bad and hostile files beside one good clip, through the real `h2a run` command:
+the run exits 0, every bad file ends as a reject row with a clear reason, the good clip's sample is
+the same as when it runs alone, and paths that leave the input root are never opened."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow.parquet as pq
+
+from tests.helpers import dataset_rows, hand_rows, write_depth, write_sidecar, write_video
+
+INTR = {"fx": 60.0, "fy": 60.0, "cx": 32.0, "cy": 24.0}
+# columns that depend on where the clip lies, not on what it holds
+PLACE_COLUMNS = {"clip_uri", "sample_id"}
+
+
+def _copy_clip(src_dir: Path, stem: str, dst_dir: Path) -> None:
+    for f in src_dir.glob(f"{stem}.*"):
+        if not f.name.endswith(".gt.json"):
+            shutil.copy(f, dst_dir / f.name)
+
+
+def _hostile_folder(root: Path, outside: Path) -> dict[str, str]:
+    """Writes the bad files; returns {file name: words its reject reason must hold}."""
+    expect = {}
+    (root / "zero.mp4").write_bytes(b"")
+    expect["zero.mp4"] = "empty file"
+    (root / "text.mp4").write_text("not a video\n" * 50)
+    expect["text.mp4"] = "unreadable video"
+    write_video(root / "one_frame.mp4", frames=1)
+    expect["one_frame.mp4"] = "1 frame"
+    good = write_video(root / "_full.mp4", frames=12).read_bytes()
+    (root / "_full.mp4").unlink()
+    (root / "truncated.mp4").write_bytes(good[: len(good) // 3])
+    expect["truncated.mp4"] = "unreadable video"
+    (root / "codec.mp4").write_bytes(good.replace(b"avc1", b"qqq9"))
+    expect["codec.mp4"] = "unreadable video"
+    write_video(root / "corrupt_json.mp4")
+    (root / "corrupt_json.json").write_text('{"intrinsics": {"fx": 1')
+    expect["corrupt_json.mp4"] = "not valid JSON"
+    write_video(root / "joints_20.mp4")
+    write_sidecar(root / "joints_20.json", intrinsics=INTR, hands=[hand_rows(0, joints=20)])
+    expect["joints_20.mp4"] = "21 joints"
+    write_video(root / "joints_nan.mp4")
+    (root / "joints_nan.json").write_text(
+        '{"hands": [{"frame": 0, "side": "right", "joints_cam": ' + json.dumps([[0, 0, 0.5]] * 20)[:-1]
+        + ', [NaN, 0, 0.5]], "joints_uv": ' + json.dumps([[1, 1]] * 21) + "}]}")
+    expect["joints_nan.mp4"] = "NaN or inf"
+    write_video(root / "depth_frames.mp4")
+    write_depth(root / "depth_frames.depth.npz", 4, (64, 48))
+    write_sidecar(root / "depth_frames.json", intrinsics=INTR, depth="depth_frames.depth.npz")
+    expect["depth_frames.mp4"] = "4 frames but the video has 6"
+    write_video(root / "depth_size.mp4")
+    write_depth(root / "depth_size.depth.npz", 6, (32, 24))
+    write_sidecar(root / "depth_size.json", intrinsics=INTR, depth="depth_size.depth.npz")
+    expect["depth_size.mp4"] = "but the video is 64x48"
+    write_video(root / "zero_fx.mp4")
+    write_sidecar(root / "zero_fx.json", intrinsics=dict(INTR, fx=0.0))
+    expect["zero_fx.mp4"] = "greater than 0"
+    write_video(root / "negative_cy.mp4")
+    write_sidecar(root / "negative_cy.json", intrinsics=dict(INTR, fy=-3.0))
+    expect["negative_cy.mp4"] = "greater than 0"
+    # Paths out of the root point at a FIFO: opening it would block the run, so a finished run
+    # proves they were never read.
+    fifo = outside / "trap.npz"
+    os.mkfifo(fifo)
+    write_video(root / "escape_relative.mp4")
+    write_sidecar(root / "escape_relative.json", depth=os.path.relpath(fifo, root))
+    expect["escape_relative.mp4"] = "leaves the input root"
+    write_video(root / "escape_absolute.mp4")
+    write_sidecar(root / "escape_absolute.json", depth=str(fifo))
+    expect["escape_absolute.mp4"] = "leaves the input root"
+    write_video(root / "passwd.mp4")
+    write_sidecar(root / "passwd.json", depth="../../../../../../etc/passwd")
+    expect["passwd.mp4"] = "leaves the input root"
+    os.symlink(fifo, root / "link_out.mp4")
+    expect["link_out.mp4"] = "symlink leaves the input root"
+    with open(os.fsencode(str(root)) + b"/caf\xe9.mp4", "wb") as f:
+        f.write(good)
+    expect["caf"] = "not valid UTF-8"
+    long_name = "l" * 200 + ".mp4"
+    (root / long_name).write_bytes(b"")
+    expect[long_name] = "empty file"
+    return expect
+
+
+def _run(videos: Path, out: Path) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "human2afford.cli", "run", "--videos", str(videos), "--out", str(out),
+           "--executor", "serial", "--no-progress"]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+
+
+def _content(rows: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in PLACE_COLUMNS} for r in rows]
+
+
+def test_bad_and_hostile_files_become_rejects_and_leave_the_good_clip_alone(synth_clips, tmp_path):
+    alone, mixed, outside = tmp_path / "alone", tmp_path / "mixed", tmp_path / "outside"
+    for d in (alone, mixed, outside):
+        d.mkdir()
+    _copy_clip(synth_clips, "clip_0000", alone)
+    _copy_clip(synth_clips, "clip_0000", mixed)
+    expect = _hostile_folder(mixed, outside)
+
+    reference = _run(alone, tmp_path / "out_alone")
+    assert reference.returncode == 0, reference.stderr[-2000:]
+    result = _run(mixed, tmp_path / "out_mixed")
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "Traceback" not in result.stdout + result.stderr
+
+    report = json.loads((tmp_path / "out_mixed" / "report.json").read_text())
+    reasons = {}
+    for r in report["rejected"]:
+        reasons.setdefault(Path(r["clip_uri"]).name, []).append(r["reason"])
+    for name, words in expect.items():
+        got = [reason for file, rs in reasons.items() if file.startswith(name) for reason in rs]
+        assert any(words in reason for reason in got), (name, got)
+    assert report["clips_total"] == len(expect) + 1
+    assert report["samples"] >= 1
+
+    # the good clip's sample is what it is alone; the rejects are kept as Parquet too
+    good = [r for r in dataset_rows(tmp_path / "out_mixed") if r["clip_uri"].endswith("clip_0000.mp4")]
+    assert _content(good) == _content(dataset_rows(tmp_path / "out_alone"))
+    kept = [row for f in (tmp_path / "out_mixed" / "rejects").rglob("*.parquet") for row in pq.read_table(f).to_pylist()]
+    assert len(kept) == len(report["rejected"])
+    assert all(row["stage"] and row["reason"] for row in kept)
