@@ -85,6 +85,7 @@ class TrackConfig(StageConfig):
     motion_tol_px: float = Field(2.0, gt=0, description="LK tracks this far from the fitted object motion are dropped")
     hand_clearance_m: float = Field(0.006, ge=0, description="points this close to the drawn hand count as covered")
     min_motion_points: int = Field(8, ge=3, description="a new object motion needs this many points to support it")
+    rich_motion_fraction: float = Field(0.25, ge=0, le=1, description="a rotation/scale/perspective motion needs this fraction of the object's points to support it")
     finger_radius_m: float = Field(0.008, gt=0)
     max_frames_chained: int = Field(120, ge=1, description="track through at most this many frames")
     seed: int = 0

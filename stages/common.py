@@ -64,17 +64,22 @@ def hands_by_frame(record: ClipRecord, side: str | None = None) -> dict[int, Han
     return out
 
 
+def _stream(context: StageContext, uri: str, decode, frames, what: str) -> Iterator[tuple[int, np.ndarray]]:
+    """Open ``uri`` and yield ``decode(file, frames)``; media and I/O errors become rejects."""
+    try:
+        with context.storage.open_input(uri) as f:
+            yield from decode(f, frames)
+    except MediaError as e:
+        raise Reject(f"{what}: {e}") from None
+    except OSError as e:  # gone or unreadable since ingest
+        raise Reject(f"{what} unreadable: {type(e).__name__}") from None
+
+
 def iter_depth_frames(context: StageContext, record: ClipRecord, frames) -> Iterator[tuple[int, np.ndarray]]:
     """Sidecar depth frames, (H, W) float32 metres, streamed."""
     if record.depth_uri is None:
         raise Reject("no depth (sidecar 'depth' missing)")
-    try:
-        with context.storage.open_input(record.depth_uri) as f:
-            yield from iter_depth(f, frames)
-    except MediaError as e:
-        raise Reject(f"sidecar depth: {e}") from None
-    except OSError as e:  # gone or unreadable since ingest
-        raise Reject(f"sidecar depth unreadable: {type(e).__name__}") from None
+    yield from _stream(context, record.depth_uri, iter_depth, frames, "sidecar depth")
 
 
 def read_depth_frames(context: StageContext, record: ClipRecord, frames) -> dict[int, np.ndarray]:
@@ -83,13 +88,7 @@ def read_depth_frames(context: StageContext, record: ClipRecord, frames) -> dict
 
 def iter_rgb_frames(context: StageContext, record: ClipRecord, frames) -> Iterator[tuple[int, np.ndarray]]:
     """Video frames (H, W, 3) uint8 RGB, decoded streaming."""
-    try:
-        with context.storage.open_input(record.clip_uri) as f:
-            yield from iter_frames(f, frames)
-    except MediaError as e:
-        raise Reject(f"video: {e}") from None
-    except OSError as e:  # gone or unreadable since ingest
-        raise Reject(f"video unreadable: {type(e).__name__}") from None
+    yield from _stream(context, record.clip_uri, iter_frames, frames, "video")
 
 
 def read_rgb_frames(context: StageContext, record: ClipRecord, frames) -> dict[int, np.ndarray]:

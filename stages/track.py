@@ -36,7 +36,7 @@ def sample_object_points(gray: np.ndarray, mask: np.ndarray, n: int, rng: np.ran
 
 
 def fit_motion(src: np.ndarray, dst: np.ndarray, tol_px: float, previous: np.ndarray, min_points: int,
-               extent: np.ndarray) -> np.ndarray:
+               extent: np.ndarray, min_points_rich: int) -> np.ndarray:
     """3x3 transform mapping src -> dst (N, 2 pixels) for the object's points.
 
     Candidates, simplest first: the previous frame's motion (identity at the start: a static object,
@@ -44,8 +44,9 @@ def fit_motion(src: np.ndarray, dst: np.ndarray, tol_px: float, previous: np.nda
     span half the object's major ``extent`` (2,) (standard deviations, pixels, of all its points:
     a cluster at one end extrapolates rotation and scale badly), and a homography when they span
     half of both axes (>= 12 points). A later candidate replaces the best so far only when it
-    explains at least ``min_points`` points within ``tol_px`` and 10 % more than the best: a few
-    points dragged along by a passing hand would otherwise bend the motion of the whole object."""
+    explains at least ``min_points`` points within ``tol_px`` (``min_points_rich`` for the
+    similarity and the homography) and 10 % more than the best: a few points dragged along by a
+    passing hand would otherwise bend the motion of the whole object."""
     candidates = [previous, np.eye(3)]
     if len(src) >= min_points:
         shift = np.median(dst - src, axis=0)
@@ -60,9 +61,10 @@ def fit_motion(src: np.ndarray, dst: np.ndarray, tol_px: float, previous: np.nda
             if h is not None:
                 candidates.append(h)
     best, best_support = previous, _support(previous, src, dst, tol_px)
-    for m in candidates[1:]:
+    for i, m in enumerate(candidates[1:], start=1):
         support = _support(m, src, dst, tol_px)
-        if support >= min_points and support > 1.1 * best_support:
+        needed = min_points if i <= 2 else max(min_points, min_points_rich)
+        if support >= needed and support > 1.1 * best_support:
             best, best_support = m, support
     return best
 
@@ -105,6 +107,7 @@ class LucasKanadeTrack(Backend):
         p, c = record.pre_contact_frame, record.contact_frame
         if c - p > cfg.max_frames_chained:
             raise Reject(f"track: {c - p} frames between I_p and I_c; at most {cfg.max_frames_chained} tracked")
+        cv2.setRNGSeed(cfg.seed)  # OpenCV's RANSAC draws from its global RNG: same input, same tracks
         hands = hands_by_frame(record, record.hand_side)
         frames = iter_rgb_frames(self.context, record, range(p, c + 1))
         depths = iter_depth_frames(self.context, record, range(p, c + 1)) if record.depth_uri else None
@@ -148,7 +151,7 @@ class LucasKanadeTrack(Backend):
             occluded |= (z_start > 0) & (z_now > 0) & (z_now < z_start - cfg.occlusion_depth_m)
         seen = good & ~occluded & ~lost
         motion = fit_motion(start[seen], nxt[seen], cfg.motion_tol_px, motion, cfg.min_motion_points,
-                            point_extent(start))
+                            point_extent(start), int(np.ceil(cfg.rich_motion_fraction * len(start))))
         predicted = apply_motion(motion, start)
         seen &= np.linalg.norm(nxt - predicted, axis=1) < cfg.motion_tol_px
         out = np.where(seen[:, None], nxt, predicted)

@@ -42,7 +42,7 @@ def write_clip(clip: Clip, out_dir: Path, name: str) -> Path:
     hands, mask0 = [], None
     mp4 = out_dir / f"{name}.mp4"
     with av.open(str(mp4), "w") as container:
-        stream = container.add_stream("libx264", rate=FPS, options={"crf": "18", "preset": "fast"})
+        stream = container.add_stream("libx264", rate=FPS, options={"crf": "18", "preset": "fast", "threads": "1"})  # one thread: byte-identical per seed
         stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
         for t in range(clip.frames):
             rgb, z, ids = clip.render(t)
