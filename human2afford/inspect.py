@@ -27,7 +27,7 @@ def _is_plain(t: pa.DataType) -> bool:
 
 
 def _is_number_list(t: pa.DataType) -> bool:
-    return pa.types.is_list(t) and (pa.types.is_floating(t.value_type) or pa.types.is_integer(t.value_type)
+    return (pa.types.is_list(t) or pa.types.is_fixed_size_list(t)) and (pa.types.is_floating(t.value_type) or pa.types.is_integer(t.value_type)
                                     or pa.types.is_boolean(t.value_type))
 
 

@@ -27,6 +27,10 @@ class Arrow:
 Int32 = Annotated[int, Arrow(pa.int32())]
 Float32 = Annotated[float, Arrow(pa.float32())]
 F32List = Annotated[list[float], Arrow(pa.list_(pa.float32()))]
+# fixed-size lists, as the conventions' output table writes them: list<float32>[2], [3], [4]
+F32x2 = Annotated[list[float], Arrow(pa.list_(pa.float32(), 2))]
+F32x3 = Annotated[list[float], Arrow(pa.list_(pa.float32(), 3))]
+F32x4 = Annotated[list[float], Arrow(pa.list_(pa.float32(), 4))]
 
 _SCALARS: dict[Any, pa.DataType] = {
     str: pa.string(), int: pa.int64(), float: pa.float64(), bool: pa.bool_(), bytes: pa.binary(),

@@ -12,7 +12,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from schemas.arrow import F32List, Float32, Int32, Record
+from schemas.arrow import F32List, F32x2, F32x3, F32x4, Float32, Int32, Record
 
 FINGER_PAIRS = ("thumb-index", "thumb-middle", "index-middle")
 FingerPair = Literal["thumb-index", "thumb-middle", "index-middle"]
@@ -155,9 +155,9 @@ class TrainingSample(Record):
     fy: Float32
     cx: Float32
     cy: Float32
-    contact_uv: F32List
-    contact_xyz: F32List
-    contact_quat_wxyz: F32List
+    contact_uv: F32x2
+    contact_xyz: F32x3
+    contact_quat_wxyz: F32x4
     finger_pair: FingerPair
     hand_side: HandSide
     depth_source: str

@@ -44,6 +44,8 @@ def test_inspect_shard_and_run(serial_run, tmp_path):
     rows = pq.read_table(shard).num_rows
     assert f"{rows} rows" in text and "contact_quat_wxyz" in text and "summary:" in text
     assert "first" in text and "b'\\x89PNG" not in text  # binary columns left out
+    first = json.loads(text.split("binary columns left out):")[1].strip().splitlines()[0])
+    assert len(first["contact_uv"]) == 2 and len(first["contact_quat_wxyz"]) == 4 and "rgb" not in first
     assert len(list((tmp_path / "png").glob("*.png"))) == rows
     code, text, _ = h2a("inspect", out)
     assert code == 0 and "keyframes" in text and "contact" in text

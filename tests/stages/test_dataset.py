@@ -29,8 +29,8 @@ REQUIRED = {
     "action": pa.string(), "object_category": pa.string(), "width": pa.int32(), "height": pa.int32(),
     "rgb": pa.binary(), "depth": pa.binary(), "mask": pa.binary(),
     "fx": pa.float32(), "fy": pa.float32(), "cx": pa.float32(), "cy": pa.float32(),
-    "contact_uv": pa.list_(pa.float32()), "contact_xyz": pa.list_(pa.float32()),
-    "contact_quat_wxyz": pa.list_(pa.float32()), "finger_pair": pa.string(), "hand_side": pa.string(),
+    "contact_uv": pa.list_(pa.float32(), 2), "contact_xyz": pa.list_(pa.float32(), 3),
+    "contact_quat_wxyz": pa.list_(pa.float32(), 4), "finger_pair": pa.string(), "hand_side": pa.string(),
     "depth_source": pa.string(), "mask_source": pa.string(), "hand_source": pa.string(),
     "track_source": pa.string(),
 }
