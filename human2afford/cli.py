@@ -27,6 +27,17 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _noise(text: str) -> tuple[float, float]:
+    """'MM,PX' -> (metres, pixels)."""
+    try:
+        mm, px = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"joint noise must be MM,PX, e.g. 1,0.5, not {text!r}") from None
+    if not (mm >= 0 and px >= 0):
+        raise argparse.ArgumentTypeError("joint noise must not be negative")
+    return mm / 1000.0, px
+
+
 def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="TOML file with [run] and per-stage sections")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -54,6 +65,9 @@ def _parser() -> argparse.ArgumentParser:
     synth.add_argument("--clips", type=int, default=4)
     synth.add_argument("--seed", type=int, default=0)
     synth.add_argument("--size", type=_size, default=(480, 360), help="WxH (default 480x360)")
+    synth.add_argument("--joint-noise", type=_noise, default=(0.0, 0.0), metavar="MM,PX",
+                       help="Gaussian noise on the sidecar joints: 3-D (mm) and 2-D (px) std, e.g. 1,0.5")
+    synth.add_argument("--workers", type=int, default=1, help="processes rendering clips in parallel")
 
     inspect = sub.add_parser("inspect", help="summarise a shard, or a run directory's funnel")
     inspect.add_argument("path", help="a .parquet file or a run's --out directory")
@@ -101,7 +115,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
     if args.clips < 1:
         raise UsageError("--clips must be at least 1")
     t0 = time.perf_counter()
-    paths = generate(args.out, args.clips, args.seed, args.size)
+    paths = generate(args.out, args.clips, args.seed, args.size, workers=args.workers,
+                     joint_noise=args.joint_noise)
     print(f"wrote {len(paths)} clips to {args.out} in {time.perf_counter() - t0:.1f} s")
     return 0
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
+
 from .clip import Clip, make_clip
 from .writer import write_clip
 
@@ -16,21 +18,26 @@ __all__ = ["generate", "make_clip", "Clip"]
 
 
 def generate(out_dir: str | Path, clips: int, seed: int, size: tuple[int, int] = (480, 360), *,
-             frames: int | None = None, workers: int = 1) -> list[Path]:
+             frames: int | None = None, workers: int = 1,
+             joint_noise: tuple[float, float] = (0.0, 0.0)) -> list[Path]:
     """Write `clips` clips into `out_dir`; returns their mp4 paths in index order.
 
     size: (W, H) pixels, both even (yuv420p). frames: fixed clip length (>= 34, for tests);
-    default 52-70 per clip. workers: processes rendering clips in parallel (output identical)."""
+    default 52-70 per clip. workers: processes rendering clips in parallel (output identical).
+    joint_noise: (metres, pixels) Gaussian noise on the sidecar joints only (drawn from its own
+    generator, so the clips are otherwise the same as without it)."""
     w, h = size
     if w % 2 or h % 2:
         raise ValueError("width and height must be even for yuv420p")
     out = Path(out_dir)
-    jobs = [(out, i, seed, (w, h), frames) for i in range(clips)]
+    jobs = [(out, i, seed, (w, h), frames, joint_noise) for i in range(clips)]
     if workers <= 1:
         return [_one(*job) for job in jobs]
     with ProcessPoolExecutor(workers) as pool:
         return list(pool.map(_one, *zip(*jobs)))
 
 
-def _one(out: Path, index: int, seed: int, size: tuple[int, int], frames: int | None) -> Path:
-    return write_clip(make_clip(seed, index, size, frames), out, f"clip_{index:04d}")
+def _one(out: Path, index: int, seed: int, size: tuple[int, int], frames: int | None,
+         joint_noise: tuple[float, float] = (0.0, 0.0)) -> Path:
+    noise_rng = np.random.default_rng([seed, index, 1])
+    return write_clip(make_clip(seed, index, size, frames), out, f"clip_{index:04d}", joint_noise, noise_rng)

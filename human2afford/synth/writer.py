@@ -32,8 +32,12 @@ def _r(x, nd: int):
     return np.round(np.asarray(x, float), nd).tolist()
 
 
-def write_clip(clip: Clip, out_dir: Path, name: str) -> Path:
-    """Render and write all files of `clip` as `out_dir/name.*`; returns the mp4 path."""
+def write_clip(clip: Clip, out_dir: Path, name: str, joint_noise: tuple[float, float] = (0.0, 0.0),
+               noise_rng: np.random.Generator | None = None) -> Path:
+    """Render and write all files of `clip` as `out_dir/name.*`; returns the mp4 path.
+
+    joint_noise: (metres, pixels) standard deviations of Gaussian noise added to the sidecar's
+    3-D and 2-D joints, as estimated or hand-labelled joints carry; the ground truth stays exact."""
     out_dir.mkdir(parents=True, exist_ok=True)
     w, h = clip.cameras[0].size
     holes = clip.rng.uniform(0.006, 0.014)
@@ -51,7 +55,7 @@ def write_clip(clip: Clip, out_dir: Path, name: str) -> Path:
             if t == 0:
                 mask0 = ids == sc.TARGET
             if np.any(ids == sc.HAND):
-                hands.append(hand_entry(clip, t))
+                hands.append(hand_entry(clip, t, joint_noise, noise_rng))
             clip.forget(t)
         container.mux(stream.encode(None))
     np.savez_compressed(out_dir / f"{name}.depth.npz", depth=depth)
@@ -66,11 +70,18 @@ def _dump(path: Path, obj: dict) -> None:
     path.write_text(json.dumps(obj, indent=1) + "\n")
 
 
-def hand_entry(clip: Clip, t: int) -> dict:
-    """The sidecar's hand record of frame t (camera frame of that frame)."""
+def hand_entry(clip: Clip, t: int, joint_noise: tuple[float, float] = (0.0, 0.0),
+               noise_rng: np.random.Generator | None = None) -> dict:
+    """The sidecar's hand record of frame t (camera frame of that frame); with `joint_noise`,
+    the 3-D joints are perturbed and the 2-D ones are their projections, perturbed again."""
     J = clip.joints_cam(t)
+    sigma_m, sigma_px = joint_noise
+    if (sigma_m > 0 or sigma_px > 0) and noise_rng is not None:
+        J = J + noise_rng.normal(0.0, sigma_m, J.shape)
     fx, fy, cx, cy = clip.cameras[t].K
     uv = np.stack([fx * J[:, 0] / J[:, 2] + cx, fy * J[:, 1] / J[:, 2] + cy], 1)
+    if sigma_px > 0 and noise_rng is not None:
+        uv = uv + noise_rng.normal(0.0, sigma_px, uv.shape)
     return {"frame": t, "side": clip.side, "joints_cam": _r(J, 6), "joints_uv": _r(uv, 3)}
 
 

@@ -254,3 +254,15 @@ def test_primitives_hits_lie_on_their_surfaces():
         n = prim.surface(o, d[ok], t[ok])[0]
         eps = 1e-4
         assert np.all(prim.sdf(p + eps * n) > 0) and np.all((n * d[ok]).sum(1) < 0)
+
+
+def test_joint_noise_touches_only_the_sidecar_joints(out, tmp_path):
+    noisy = generate(tmp_path, 1, SEED, SIZE, frames=FRAMES, joint_noise=(0.002, 1.0))[0]
+    stem = noisy.with_suffix("")
+    assert (out / "clip_0000.gt.json").read_bytes() == stem.with_suffix(".gt.json").read_bytes()
+    assert np.array_equal(decode(noisy), decode(out / "clip_0000.mp4"))
+    clean = json.loads((out / "clip_0000.json").read_text())["hands"]
+    dirty = json.loads(stem.with_suffix(".json").read_text())["hands"]
+    assert [h["frame"] for h in clean] == [h["frame"] for h in dirty]
+    d_cam = np.concatenate([np.subtract(b["joints_cam"], a["joints_cam"]).ravel() for a, b in zip(clean, dirty)])
+    assert 0.0015 < d_cam.std() < 0.0025 and abs(d_cam.mean()) < 0.0005  # ~N(0, 2 mm)
