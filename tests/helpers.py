@@ -55,3 +55,14 @@ def dataset_rows(out: Path) -> list[dict]:
     for f in sorted((out / "dataset").glob("*.parquet")):
         rows += pq.read_table(f).to_pylist()
     return sorted(rows, key=lambda r: r["sample_id"])
+
+
+def h2a_run(videos, out, *extra: str, timeout: int = 600):
+    """``h2a run`` in a subprocess with the serial executor: (returncode, stdout, stderr)."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "human2afford.cli", "run", "--videos", str(videos), "--out", str(out),
+           "--executor", "serial", "--no-progress", *extra]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    return proc.returncode, proc.stdout, proc.stderr

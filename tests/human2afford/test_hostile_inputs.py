@@ -4,13 +4,11 @@ the same as when it runs alone, and paths that leave the input root are never op
 import json
 import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from tests.helpers import dataset_rows, hand_rows, write_depth, write_sidecar, write_video
+from tests.helpers import dataset_rows, h2a_run, hand_rows, write_depth, write_sidecar, write_video
 
 INTR = {"fx": 60.0, "fy": 60.0, "cx": 32.0, "cy": 24.0}
 # columns that depend on where the clip lies, not on what it holds
@@ -87,12 +85,6 @@ def _hostile_folder(root: Path, outside: Path) -> dict[str, str]:
     return expect
 
 
-def _run(videos: Path, out: Path) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "human2afford.cli", "run", "--videos", str(videos), "--out", str(out),
-           "--executor", "serial", "--no-progress"]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-
-
 def _content(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in PLACE_COLUMNS} for r in rows]
 
@@ -105,11 +97,11 @@ def test_bad_and_hostile_files_become_rejects_and_leave_the_good_clip_alone(synt
     _copy_clip(synth_clips, "clip_0000", mixed)
     expect = _hostile_folder(mixed, outside)
 
-    reference = _run(alone, tmp_path / "out_alone")
-    assert reference.returncode == 0, reference.stderr[-2000:]
-    result = _run(mixed, tmp_path / "out_mixed")
-    assert result.returncode == 0, result.stderr[-2000:]
-    assert "Traceback" not in result.stdout + result.stderr
+    code, _, err = h2a_run(alone, tmp_path / "out_alone")
+    assert code == 0, err[-2000:]
+    code, out, err = h2a_run(mixed, tmp_path / "out_mixed")
+    assert code == 0, err[-2000:]
+    assert "Traceback" not in out + err
 
     report = json.loads((tmp_path / "out_mixed" / "report.json").read_text())
     reasons = {}
