@@ -1,10 +1,13 @@
 """The grasped object's mask in I_p.
 
 ``depth-grabcut`` (classical, offline): fit the support plane to I_p's depth by RANSAC, keep what
-stands above it, cut at depth discontinuities, take the connected region that the hand's grasp at
-I_c encloses (projected into I_p: the camera is taken as static between I_p and I_c, as in the
-paper), and let GrabCut on colour decide only the pixels whose depth is unknown. The hand, seen in
-I_p, is always excluded. (GroundingDINO + SAM2 registers here as a further backend.)
+stands above it, cut at depth discontinuities, and take the connected region that two of the
+fingertips at I_c reach (projected into I_p: the camera is taken as static between I_p and I_c,
+as in the paper). A region larger than anything a hand grasps whole is a fixture (a cabinet): its
+handle is what stands out of the face around the grasp (a plane the grasp is in front of). The
+region then grows into its low rim, and GrabCut on colour decides only the pixels whose depth is
+unknown. The hand, seen in I_p, is always excluded. (GroundingDINO + SAM2 registers here as a
+further backend.)
 """
 from __future__ import annotations
 
