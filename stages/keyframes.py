@@ -127,20 +127,21 @@ class SidecarKeyframes(Backend):
         sides = sorted({a.side for a in record.hands})
         hands = {side: hands_by_frame(record, side) for side in sides}
         states = self._frame_states(record, hands, k)
-        events = [(side, c) for side in sides for c in self._contact_frames(hands[side], states[side])]
+        events = sorted(((c, side) for side in sides for c in self._contact_frames(hands[side], states[side])))
         if not events:
             raise Reject("no contact: no frame where two of the thumb/index/middle tips touch the "
                          "object with the hand at rest")
-        out = []
-        for index, (side, c) in enumerate(sorted(events, key=lambda e: (e[1], e[0]))):
-            p = self._pre_contact_frame(record, hands, side, c, states[side][c], k)
-            frames = read_rgb_frames(self.context, record, [p, c])
-            out.append(KeyframeRecord(
-                **record.model_dump(),
-                event_id=digest({"clip": record.clip_id, "side": side, "p": p, "c": c}),
-                event_index=index, hand_side=side, pre_contact_frame=p, contact_frame=c,
-                rgb_p=encode_rgb(frames[p]), rgb_c=encode_rgb(frames[c]), keyframe_source=self.name))
-        return out
+        regions = [self._contact_region(record, hands[side][c], states[side][c], k) for c, side in events]
+        views = self._region_views(record, hands, k, [c for c, _ in events], regions)
+        pre = [self._pre_contact_frame(record, hands[side], c, region, view, k)
+               for (c, side), region, view in zip(events, regions, views)]
+        frames = read_rgb_frames(self.context, record, sorted({f for (c, _), p in zip(events, pre) for f in (p, c)}))
+        return [KeyframeRecord(
+            **record.model_dump(),
+            event_id=digest({"clip": record.clip_id, "side": side, "p": p, "c": c}),
+            event_index=index, hand_side=side, pre_contact_frame=p, contact_frame=c,
+            rgb_p=encode_rgb(frames[p]), rgb_c=encode_rgb(frames[c]), keyframe_source=self.name)
+            for index, ((c, side), p) in enumerate(zip(events, pre))]
 
     def _frame_states(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], k: Intrinsics
                       ) -> dict[str, dict[int, FrameState]]:
@@ -183,22 +184,41 @@ class SidecarKeyframes(Backend):
             events.append(preferred[0][0])
         return events
 
-    def _pre_contact_frame(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], side: str, c: int,
-                           state: FrameState, k: Intrinsics) -> int:
-        """The latest frame before ``c`` in which the contact region is in plain view: the hand
-        leaves it free (the capsule through the tips that touch at ``c``, widened by
-        ``contact_region_m``) and nothing else (an arm) stands in front of the scene remembered
-        there at ``c``."""
-        cfg = self.config
+    def _contact_region(self, record: ClipRecord, hand_c: Hand, state: FrameState, k: Intrinsics) -> np.ndarray:
+        """(H, W) bool: the capsule through the tips that touch at contact, ``contact_region_m`` wide."""
         touching = [t for t, on in zip(TIP_IDS, state.touching) if on]
-        tips = hands[side][c].joints_cam[touching]
-        radius_px = k.fx * cfg.contact_region_m / max(float(tips[:, 2].mean()), 0.05)
+        tips = hand_c.joints_cam[touching]
+        radius_px = k.fx * self.config.contact_region_m / max(float(tips[:, 2].mean()), 0.05)
+        return disc_mask((record.height, record.width), np.array([project(t, *k.as_tuple()) for t in tips]), radius_px)
+
+    def _earliest(self, record: ClipRecord, c: int) -> int:
+        return max(0, c - int(round(self.config.max_gap_s * record.fps)))
+
+    def _region_views(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], k: Intrinsics,
+                      contacts: list[int], regions: list[np.ndarray]) -> list[tuple[np.ndarray, dict[int, np.ndarray]]]:
+        """One pass over the depth for all events: per event, the scene remembered at its contact
+        frame over its region, (R,) metres, and each earlier frame's depth there, {frame: (R,)}."""
+        memory = SceneMemory(self.config.static_tol_m)
+        views: list[tuple[np.ndarray, dict[int, np.ndarray]]] = [(np.zeros(0), {}) for _ in contacts]
+        for f, depth in iter_depth_frames(self.context, record, range(max(contacts) + 1)):
+            memory.update(depth, self._covered(hands, f, depth.shape, k))
+            for i, (c, region) in enumerate(zip(contacts, regions)):
+                if self._earliest(record, c) <= f < c:
+                    views[i][1][f] = depth[region]
+                elif f == c:
+                    views[i] = (memory.depth[region].copy(), views[i][1])
+        return views
+
+    def _pre_contact_frame(self, record: ClipRecord, hands: dict[int, Hand], c: int, region: np.ndarray,
+                           view: tuple[np.ndarray, dict[int, np.ndarray]], k: Intrinsics) -> int:
+        """The latest frame before ``c`` in which the contact ``region`` is in plain view: the hand
+        leaves it free and nothing else (an arm) stands in front of the scene remembered there at
+        ``c`` (``view``, from ``_region_views``)."""
+        cfg = self.config
+        scene, seen = view
         shape = (record.height, record.width)
-        region = disc_mask(shape, np.array([project(t, *k.as_tuple()) for t in tips]), radius_px)
-        earliest = max(0, c - int(round(cfg.max_gap_s * record.fps)))
-        scene, seen = self._scene_at(record, hands, c, k, region, earliest)
-        for p in range(c - cfg.min_gap_frames, earliest - 1, -1):
-            hand = hands[side].get(p)
+        for p in range(c - cfg.min_gap_frames, self._earliest(record, c) - 1, -1):
+            hand = hands.get(p)
             if hand is not None:
                 silhouette = hand_mask(hand.joints_uv, hand.joints_cam, shape, k.fx, cfg.finger_radius_m,
                                        cfg.hand_margin_px)
@@ -210,19 +230,6 @@ class SidecarKeyframes(Backend):
                 return p
         raise Reject(f"no pre-contact frame within {cfg.max_gap_s:g} s of contact (frame {c}) "
                      "with the contact region in view")
-
-    def _scene_at(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], c: int, k: Intrinsics,
-                  region: np.ndarray, earliest: int) -> tuple[np.ndarray, dict[int, np.ndarray]]:
-        """The remembered scene at frame ``c`` over ``region`` (R,) metres, and each frame's depth
-        there from ``earliest`` on, (R,) metres per frame."""
-        cfg = self.config
-        memory = SceneMemory(cfg.static_tol_m)
-        seen = {}
-        for f, depth in iter_depth_frames(self.context, record, range(c + 1)):
-            memory.update(depth, self._covered(hands, f, depth.shape, k))
-            if f >= earliest:
-                seen[f] = depth[region]
-        return memory.depth[region], seen
 
     def _covered(self, hands: dict[str, dict[int, Hand]], f: int, shape: tuple[int, int], k: Intrinsics) -> np.ndarray:
         """(H, W) bool: every annotated hand in frame ``f``, widened by ``hand_clearance_m``."""
