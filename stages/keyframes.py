@@ -189,7 +189,7 @@ class SidecarKeyframes(Backend):
         touching = [t for t, on in zip(TIP_IDS, state.touching) if on]
         tips = hand_c.joints_cam[touching]
         radius_px = k.fx * self.config.contact_region_m / max(float(tips[:, 2].mean()), 0.05)
-        return disc_mask((record.height, record.width), np.array([project(t, *k.as_tuple()) for t in tips]), radius_px)
+        return disc_mask((record.height, record.width), project(tips, *k.as_tuple()), radius_px)
 
     def _earliest(self, record: ClipRecord, c: int) -> int:
         return max(0, c - int(round(self.config.max_gap_s * record.fps)))
@@ -197,7 +197,9 @@ class SidecarKeyframes(Backend):
     def _region_views(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], k: Intrinsics,
                       contacts: list[int], regions: list[np.ndarray]) -> list[tuple[np.ndarray, dict[int, np.ndarray]]]:
         """One pass over the depth for all events: per event, the scene remembered at its contact
-        frame over its region, (R,) metres, and each earlier frame's depth there, {frame: (R,)}."""
+        frame over its region, (R,) metres, and each earlier frame's depth there, {frame: (R,)}.
+        A second pass after ``_frame_states`` (replaying the same memory), because the regions are
+        known only once the contacts are, and buffering whole frames until then would not stream."""
         memory = SceneMemory(self.config.static_tol_m)
         views: list[tuple[np.ndarray, dict[int, np.ndarray]]] = [(np.zeros(0), {}) for _ in contacts]
         for f, depth in iter_depth_frames(self.context, record, range(max(contacts) + 1)):

@@ -3,8 +3,8 @@
 ``lk``: points sampled on the object in I_p (corners first, then a grid) are followed frame by frame
 with pyramidal Lucas-Kanade and a forward-backward check. Points that fail the check, or that the
 hand covers in the new frame, follow a motion model instead: the object's motion since I_p
-(identity, a similarity or a homography, whichever the points still seen support) fitted to them. (CoTracker / SpaTracker register here as
-further backends.)
+(identity, a translation, a similarity or a homography, whichever the points still seen support).
+(CoTracker / SpaTracker register here as further backends.)
 """
 from __future__ import annotations
 
@@ -82,6 +82,27 @@ def _support(m: np.ndarray, src: np.ndarray, dst: np.ndarray, tol_px: float) -> 
     return int(np.count_nonzero(np.linalg.norm(apply_motion(m, src) - dst, axis=1) < tol_px))
 
 
+class ObjectMotion:
+    """The object's motion since I_p (3x3, pixels), refitted each frame from the points still seen.
+
+    ``start`` (N, 2) are the points in I_p; their spread and the support the richer models need are
+    fixed for the whole track, so they are worked out once here."""
+
+    def __init__(self, start: np.ndarray, cfg: TrackConfig):
+        self.start = start
+        self.cfg = cfg
+        self.extent = point_extent(start)
+        self.min_points_rich = int(np.ceil(cfg.rich_motion_fraction * len(start)))
+        self.matrix = np.eye(3)
+
+    def update(self, seen: np.ndarray, now: np.ndarray) -> np.ndarray:
+        """Refit from the seen (N,) bool points' positions ``now`` (N, 2); returns where the motion
+        puts every start point, (N, 2)."""
+        self.matrix = fit_motion(self.start[seen], now[seen], self.cfg.motion_tol_px, self.matrix,
+                                 self.cfg.min_motion_points, self.extent, self.min_points_rich)
+        return apply_motion(self.matrix, self.start)
+
+
 def apply_motion(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return cv2.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), h).reshape(-1, 2).astype(np.float32)
 
@@ -119,25 +140,25 @@ class LucasKanadeTrack(Backend):
         if len(start) == 0:
             raise Reject("track: no object points to track (empty mask)")
         z_start = sample_at(decode_depth(record.depth_p), start)
-        pts, lost, motion = start.copy(), np.zeros(len(start), bool), np.eye(3)
+        pts, lost, motion = start.copy(), np.zeros(len(start), bool), ObjectMotion(start, cfg)
         for f, rgb in frames:
             gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
             covered = hand_silhouette(hands.get(f), gray.shape, k.fx, cfg.finger_radius_m, cfg.hand_clearance_m)
             depth = next(depths)[1] if depths is not None else None
-            pts, lost, motion = self._step(prev, gray, start, pts, lost, motion, covered, depth, z_start)
+            pts, lost = self._step(prev, gray, pts, lost, motion, covered, depth, z_start)
             prev = gray
         return [TrackRecord(**record.model_dump(), track_points_p=start.ravel().tolist(),
                             track_points_c=pts.ravel().tolist(), track_occluded=lost.tolist(),
                             track_source=self.name)]
 
-    def _step(self, prev: np.ndarray, gray: np.ndarray, start: np.ndarray, pts: np.ndarray, lost: np.ndarray,
-              motion: np.ndarray, covered: np.ndarray, depth: np.ndarray | None, z_start: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _step(self, prev: np.ndarray, gray: np.ndarray, pts: np.ndarray, lost: np.ndarray,
+              motion: ObjectMotion, covered: np.ndarray, depth: np.ndarray | None, z_start: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
         """One frame. LK moves each point on where the forward-backward check passes and nothing
-        covers it; the object's motion since I_p, fitted to those points (start (N, 2) -> now), moves
-        the others, and the LK points that disagree with it (dragged along by an occluder). A point
-        once ``lost`` (N,) follows the motion from then on: LK restarted from a guessed position
-        behind a hand locks onto the hand. Returns new (N, 2) points, (N,) lost and the 3x3 motion."""
+        covers it; the object's ``motion`` since I_p, refitted to those points, moves the others,
+        and the LK points that disagree with it (dragged along by an occluder). A point once
+        ``lost`` (N,) follows the motion from then on: LK restarted from a guessed position behind
+        a hand locks onto the hand. Returns new (N, 2) points and (N,) lost."""
         cfg = self.config
         lk = dict(winSize=(cfg.win_px, cfg.win_px), maxLevel=cfg.pyramid_levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
@@ -150,12 +171,10 @@ class LucasKanadeTrack(Backend):
             z_now = sample_at(depth, pts)
             occluded |= (z_start > 0) & (z_now > 0) & (z_now < z_start - cfg.occlusion_depth_m)
         seen = good & ~occluded & ~lost
-        motion = fit_motion(start[seen], nxt[seen], cfg.motion_tol_px, motion, cfg.min_motion_points,
-                            point_extent(start), int(np.ceil(cfg.rich_motion_fraction * len(start))))
-        predicted = apply_motion(motion, start)
+        predicted = motion.update(seen, nxt)
         seen &= np.linalg.norm(nxt - predicted, axis=1) < cfg.motion_tol_px
         out = np.where(seen[:, None], nxt, predicted)
-        return out.astype(np.float32), ~seen, motion
+        return out.astype(np.float32), ~seen
 
 
 class TrackStage(Stage):
