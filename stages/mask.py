@@ -53,7 +53,8 @@ def fit_support_plane(points: np.ndarray, inlier_m: float, iters: int, rng: np.r
         raise Reject("mask: no support plane found in the depth")
     inliers = points[np.abs(points @ best[:3] + best[3]) < inlier_m]
     centroid = inliers.mean(axis=0)  # refine by least squares on the inliers
-    n = np.linalg.svd(inliers - centroid)[2][-1]
+    centred = inliers - centroid
+    n = np.linalg.eigh(centred.T @ centred)[1][:, 0]  # the 3x3 scatter, not an (N, N) SVD
     refined = _oriented(np.append(n, -float(n @ centroid)))
     if in_front is not None and in_front[0] @ refined[:3] + refined[3] < in_front[1]:
         return best
