@@ -178,7 +178,9 @@ def iter_depth(fileobj: BinaryIO, indices: Iterable[int]) -> Iterator[tuple[int,
 
 def to_metres(depth: np.ndarray) -> np.ndarray:
     """uint16 mm or float metres -> (H, W) float32 metres with unknown = 0."""
-    d = depth.astype(np.float32) / 1000.0 if depth.dtype == np.uint16 else depth.astype(np.float32)
+    if depth.dtype == np.uint16:  # no NaN and nothing below 0 in millimetres: 0 stays unknown
+        return np.divide(depth, np.float32(1000.0), dtype=np.float32)
+    d = depth.astype(np.float32)
     d[~np.isfinite(d) | (d <= 0)] = 0.0
     return d
 

@@ -96,6 +96,13 @@ class Record(BaseModel):
         return pa.Table.from_pylist(rows, schema=cls.arrow_schema())
 
     @classmethod
+    def extend(cls, parent: "Record", **fields: Any) -> "Record":
+        """This record from its upstream ``parent`` plus the new ``fields``, validated. The parent's
+        nested records (a clip's hundreds of hand annotations) are passed as the validated objects
+        they are, not dumped to dicts and validated once more at every stage."""
+        return cls.model_validate({**dict(parent), **fields})
+
+    @classmethod
     def from_table(cls, table: pa.Table) -> list[Any]:
         """Arrow table -> records, each validated again (columns not in the model are dropped)."""
         names = [n for n in cls.model_fields if n in table.column_names]

@@ -22,7 +22,7 @@ HandSide = Literal["left", "right"]
 def _finite(values: list[float], n: int | None, what: str) -> list[float]:
     if n is not None and len(values) != n:
         raise ValueError(f"{what}: expected {n} values, got {len(values)}")
-    if not all(math.isfinite(v) for v in values):
+    if not all(map(math.isfinite, values)):  # map, not a generator: every record on every read
         raise ValueError(f"{what}: non-finite value")
     return values
 

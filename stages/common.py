@@ -1,6 +1,7 @@
 """Helpers the stages share: intrinsics, sidecar hands by frame, frame and depth access."""
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Iterator
 
@@ -104,12 +105,79 @@ def _source(record: ClipRecord) -> FrameSource:
         raise Reject(str(e)) from None
 
 
+class FrameCache:
+    """Decoded frames kept for the later stages of the same clip, least recently used first out.
+
+    Video and compressed depth decode sequentially from the first frame, so every stage that
+    reads frames [p, c] pays for frames [0, c] again. The stage that first decodes through an
+    event's frames (keyframes) keeps [p, c] here; depth and track find them without decoding.
+    A miss (another process ran the stage, or the budget pushed a frame out) decodes as before:
+    the cache changes cost, never results. Frames are stored read-only, since callers share them.
+    """
+
+    def __init__(self, max_bytes: int):
+        self.max_bytes = max_bytes
+        self._frames: OrderedDict[tuple[str, str, int], np.ndarray] = OrderedDict()
+        self._bytes = 0
+
+    def put(self, kind: str, uri: str, frame: int, image: np.ndarray) -> None:
+        key = (kind, uri, int(frame))
+        if key in self._frames or image.nbytes > self.max_bytes:
+            return
+        image = image.copy() if image.flags.writeable else image
+        image.setflags(write=False)
+        self._frames[key] = image
+        self._bytes += image.nbytes
+        while self._bytes > self.max_bytes:
+            _, old = self._frames.popitem(last=False)
+            self._bytes -= old.nbytes
+
+    def get(self, kind: str, uri: str, frame: int) -> np.ndarray | None:
+        key = (kind, uri, int(frame))
+        image = self._frames.get(key)
+        if image is not None:
+            self._frames.move_to_end(key)
+        return image
+
+    def clear(self) -> None:
+        self._frames.clear()
+        self._bytes = 0
+
+
+# per process: a Ray worker keeps its cache across the stage jobs it runs (a few events of frames)
+FRAME_CACHE = FrameCache(max_bytes=192 * 2 ** 20)
+
+
+def _cached(kind: str, uri: str, decode, frames) -> Iterator[tuple[int, np.ndarray]]:
+    """Yield the wanted frames in increasing order, from the cache where kept, else decoded
+    (one sequential decode through the missing ones)."""
+    wanted = sorted(set(int(f) for f in frames))
+    missing = [f for f in wanted if FRAME_CACHE.get(kind, uri, f) is None]
+    decoded = decode(missing) if missing else iter(())
+    for f in wanted:
+        image = FRAME_CACHE.get(kind, uri, f)
+        if image is None:
+            got, image = next(decoded, (None, None))
+            if got != f:  # a reader that stops short without an error of its own
+                raise Reject(f"frame {f} could not be read")
+        yield f, image
+
+
+def keep_frames(kind: str, record: ClipRecord, frames: dict[int, np.ndarray]) -> None:
+    """Keep decoded ``frames`` ({index: image}) of ``kind`` "rgb" or "depth" for later stages."""
+    uri = record.clip_uri if kind == "rgb" else record.depth_uri
+    for f, image in frames.items():
+        FRAME_CACHE.put(kind, uri, f, image)
+
+
 def iter_depth_frames(context: StageContext, record: ClipRecord, frames) -> Iterator[tuple[int, np.ndarray]]:
-    """Sensor depth frames (the sidecar's, or a recording's depth topic), (H, W) float32 metres, streamed."""
+    """Sensor depth frames (the sidecar's, or a recording's depth topic), (H, W) float32 metres,
+    streamed; read-only where they come from the frame cache."""
     if record.depth_uri is None:
         raise Reject("no depth (sidecar 'depth' missing)")
     source = _source(record)
-    yield from _stream(context, source.depth, record, frames, source.depth_what)
+    decode = lambda wanted: _stream(context, source.depth, record, wanted, source.depth_what)  # noqa: E731
+    yield from _cached("depth", record.depth_uri, decode, frames)
 
 
 def read_depth_frames(context: StageContext, record: ClipRecord, frames) -> dict[int, np.ndarray]:
@@ -117,9 +185,11 @@ def read_depth_frames(context: StageContext, record: ClipRecord, frames) -> dict
 
 
 def iter_rgb_frames(context: StageContext, record: ClipRecord, frames) -> Iterator[tuple[int, np.ndarray]]:
-    """Video (or recording colour) frames (H, W, 3) uint8 RGB, decoded streaming."""
+    """Video (or recording colour) frames (H, W, 3) uint8 RGB, decoded streaming; read-only where
+    they come from the frame cache."""
     source = _source(record)
-    yield from _stream(context, source.rgb, record, frames, source.rgb_what)
+    decode = lambda wanted: _stream(context, source.rgb, record, wanted, source.rgb_what)  # noqa: E731
+    yield from _cached("rgb", record.clip_uri, decode, frames)
 
 
 def read_rgb_frames(context: StageContext, record: ClipRecord, frames) -> dict[int, np.ndarray]:

@@ -36,7 +36,9 @@ def gmm_centre(points: np.ndarray, max_k: int, seed: int) -> tuple[np.ndarray, i
     for k in range(1, min(max_k, len(points)) + 1):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            gmm = GaussianMixture(n_components=k, covariance_type="full", random_state=seed, reg_covar=1e-3)
+            # k-means++ seeds, not a full k-means run: 4x cheaper, the same centres on these blobs
+            gmm = GaussianMixture(n_components=k, covariance_type="full", random_state=seed, reg_covar=1e-3,
+                                  init_params="k-means++")
             gmm.fit(points)
         bic = gmm.bic(points)
         if bic < best_bic:
@@ -102,7 +104,7 @@ class GmmContact(Backend):
                          f"(need {self.config.min_points})")
         (u, v), n_comp = gmm_centre(start[inside], self.config.max_components, self.config.seed)
         xyz, source = self._point(record, mask, u, v)
-        return [ContactRecord(**record.model_dump(), contact_uv=[float(u), float(v)], contact_xyz=xyz.tolist(),
+        return [ContactRecord.extend(record, contact_uv=[float(u), float(v)], contact_xyz=xyz.tolist(),
                               contact_xyz_source=source, gmm_components=n_comp, contact_support=int(inside.sum()))]
 
     def _point(self, record: TrackRecord, mask: np.ndarray, u: float, v: float) -> tuple[np.ndarray, str]:

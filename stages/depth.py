@@ -23,7 +23,7 @@ class SidecarDepth(Backend):
         depth = read_depth_frames(self.context, record, [p, c])
         if not (depth[p] > 0).any():
             raise Reject(f"sidecar depth of frame {p} is empty (all unknown)")
-        return [DepthRecord(**record.model_dump(), depth_p=encode_depth(depth[p]),
+        return [DepthRecord.extend(record, depth_p=encode_depth(depth[p]),
                             depth_c=encode_depth(depth[c]), depth_source=self.name)]
 
 
@@ -32,7 +32,7 @@ class NoDepth(Backend):
     """The offline default has no monocular metric-depth model, and says so rather than guessing."""
 
     def process(self, record: KeyframeRecord) -> list[DepthRecord]:
-        return [DepthRecord(**record.model_dump(), depth_p=None, depth_c=None, depth_source=self.name)]
+        return [DepthRecord.extend(record, depth_p=None, depth_c=None, depth_source=self.name)]
 
 
 class DepthStage(Stage):

@@ -107,7 +107,7 @@ class DepthAnythingDepth(ModelBackend):
         p, c = (cv2.resize(d, (record.width, record.height), interpolation=cv2.INTER_LINEAR) * scale for d in outputs)
         if not (p > 0).any():
             raise Reject(f"{self.source} gave no positive depth for frame {record.pre_contact_frame}")
-        return [DepthRecord(**record.model_dump(), depth_p=encode_depth(p), depth_c=encode_depth(c),
+        return [DepthRecord.extend(record, depth_p=encode_depth(p), depth_c=encode_depth(c),
                             depth_source=self.source)]
 
     def _focal_scale(self, record: KeyframeRecord) -> float:

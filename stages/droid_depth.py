@@ -51,7 +51,7 @@ class StereoSgbmDepth(Backend):
         if valid < self.config.min_valid_fraction:
             raise Reject(f"stereo matching found depth for {valid:.1%} of I_p only (textureless or not a stereo pair)")
         self._check_gripper_at_contact(r, self._depth(r, frames[r.contact_frame]))
-        return [DroidDepthRecord(**r.model_dump(), depth_p=encode_depth(depth), depth_source=self.name)]
+        return [DroidDepthRecord.extend(r, depth_p=encode_depth(depth), depth_source=self.name)]
 
     def _depth(self, r: DroidEventRecord, pair: np.ndarray) -> np.ndarray:
         if pair.shape[:2] != (r.height, 2 * r.width):
@@ -81,7 +81,7 @@ class StereoSgbmDepth(Backend):
 @REGISTRY.register("none")
 class NoDepth(Backend):
     def process(self, r: DroidEventRecord) -> list[DroidDepthRecord]:
-        return [DroidDepthRecord(**r.model_dump(), depth_p=None, depth_source="none")]
+        return [DroidDepthRecord.extend(r, depth_p=None, depth_source="none")]
 
 
 class DroidDepthStage(Stage):

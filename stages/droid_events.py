@@ -189,8 +189,7 @@ class GripperCloseEvents(Backend):
         pose_p = np.eye(4)
         pose_p[:3, :3] = cam.poses[p, :3, :3].T @ frames.rot[p]
         pose_p[:3, 3] = cam.to_cam(p, frames.flange[p])
-        return DroidEventRecord(
-            **r.model_dump(), event_id=digest({"clip": r.clip_id, "contact_step": c}), event_index=0,
+        return DroidEventRecord.extend(r, event_id=digest({"clip": r.clip_id, "contact_step": c}), event_index=0,
             pre_contact_step=p, contact_step=c, pre_contact_frame=r.step_frames[p], contact_frame=r.step_frames[c],
             rgb_p=b"", rgb_c=b"", contact_uv=uv.tolist(), contact_xyz=xyz.tolist(), grasp_cam_c=xyz_c.tolist(),
             quat_wxyz=quat_from_matrix(rot).tolist(), tips_cam=tips_c.reshape(-1).tolist(),

@@ -82,7 +82,7 @@ class DepthPlaneMask(Backend):
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
         region = cv2.morphologyEx(region.astype(np.uint8), cv2.MORPH_CLOSE, kernel).astype(bool)
         region = fill_holes(region) & ~gripper
-        return [DroidMaskRecord(**r.model_dump(), mask_p=encode_mask(region), mask_source=self.name)]
+        return [DroidMaskRecord.extend(r, mask_p=encode_mask(region), mask_source=self.name)]
 
 
 @REGISTRY.register("colour-seed")
@@ -117,7 +117,7 @@ class ColourSeedMask(Backend):
         window = (x1 - x0) * (y1 - y0)
         if region.sum() > 0.8 * window:
             raise Reject("mask: the colour region around the grasp point fills its whole window (no object boundary)")
-        return [DroidMaskRecord(**r.model_dump(), mask_p=encode_mask(region), mask_source=self.name)]
+        return [DroidMaskRecord.extend(r, mask_p=encode_mask(region), mask_source=self.name)]
 
 
 class DroidMaskStage(Stage):

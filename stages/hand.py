@@ -19,8 +19,7 @@ REGISTRY = Registry("hand")
 
 
 def hand_record(record: MaskRecord, hand: Hand, at_p: Hand | None, source: str) -> HandRecord:
-    return HandRecord(
-        **record.model_dump(), joints_cam_c=hand.joints_cam.ravel().tolist(),
+    return HandRecord.extend(record, joints_cam_c=hand.joints_cam.ravel().tolist(),
         joints_uv_c=hand.joints_uv.ravel().tolist(),
         joints_cam_p=at_p.joints_cam.ravel().tolist() if at_p else None,
         joints_uv_p=at_p.joints_uv.ravel().tolist() if at_p else None,

@@ -50,7 +50,7 @@ from human2afford.motion import CameraMotion, CameraPath, camera_motion, hand_si
 from schemas import ClipRecord, HandAnnotation, KeyframeRecord
 from stages.base import Backend, Registry, Reject, Stage
 from stages.common import (Hand, arm_and_hand, hand_silhouette, Intrinsics, hands_by_frame, intrinsics,
-                           iter_depth_frames, iter_rgb_frames, palm_px, read_rgb_frames)
+                           iter_depth_frames, iter_rgb_frames, keep_frames, palm_px, read_rgb_frames)
 
 REGISTRY = Registry("keyframes")
 TIP_IDS = tuple(TIPS.values())
@@ -76,8 +76,8 @@ def tip_touches(tip: np.ndarray, scene: np.ndarray, k: Intrinsics, radius_m: flo
     u0, u1 = max(0, int(u) - win), min(w, int(u) + win + 2)
     v0, v1 = max(0, int(v) - win), min(h, int(v) + win + 2)
     patch = scene[v0:v1, u0:u1]
-    vv, uu = np.mgrid[v0:v1, u0:u1]
-    near = (patch > 0) & (np.hypot(uu - u, vv - v) <= reach_px)
+    du, dv = np.arange(u0, u1) - u, (np.arange(v0, v1) - v)[:, None]  # broadcast, not an mgrid per call
+    near = (patch > 0) & (du * du + dv * dv <= reach_px * reach_px)
     z = patch[near]
     return bool(np.any((z <= tip[2] + reach_m) & (z >= tip[2] - occluded_max_m)))
 
@@ -98,12 +98,15 @@ class SceneMemory:
 
     def update(self, depth: np.ndarray, covered: np.ndarray) -> np.ndarray:
         """Add one frame (H, W) metres with the hand's pixels ``covered`` (H, W) bool."""
-        seen = (depth > 0) & ~covered
+        seen = depth > 0
+        seen &= ~covered
         if self.depth is None:
             self.depth = np.zeros(depth.shape, np.float32)
         else:
-            seen &= np.abs(depth - self._previous) <= self.static_tol_m
-        np.maximum(self.depth, np.where(seen, depth, 0), out=self.depth)
+            change = np.subtract(depth, self._previous)
+            np.abs(change, out=change)
+            seen &= change <= self.static_tol_m
+        np.maximum(self.depth, depth, out=self.depth, where=seen)  # in place: every frame of every clip
         self._previous = depth
         return self.depth
 
@@ -149,32 +152,31 @@ class SidecarKeyframes(Backend):
         k = intrinsics(record)
         sides = sorted({a.side for a in record.hands})
         hands = {side: hands_by_frame(record, side) for side in sides}
-        states = self._frame_states(record, hands, k)
+        cover = self._covered(hands, (record.height, record.width), k)
+        states = self._frame_states(record, hands, k, cover)
         events = sorted(((c, side) for side in sides for c in self._contact_frames(hands[side], states[side])))
         if not events:
             raise Reject("no contact: no frame where two of the thumb/index/middle tips touch the "
                          "object with the hand at rest")
         regions = [self._contact_region(record, hands[side][c], states[side][c], k) for c, side in events]
-        views = self._region_views(record, hands, k, [c for c, _ in events], regions)
-        pre = [self._pre_contact_frame(record, hands[side], c, region, view, k)
-               for (c, side), region, view in zip(events, regions, views)]
-        frames = read_rgb_frames(self.context, record, sorted({f for (c, _), p in zip(events, pre) for f in (p, c)}))
-        return [KeyframeRecord(
-            **record.model_dump(),
-            event_id=digest({"clip": record.clip_id, "side": side, "p": p, "c": c}),
+        pre = self._pre_contact_frames(record, hands, cover, events, regions, k)
+        # depth and track read frames [p, c] again: keep them decoded (stages/common.FrameCache)
+        spans = sorted({f for (c, _), p in zip(events, pre) for f in range(p, c + 1)})
+        frames = read_rgb_frames(self.context, record, spans)
+        keep_frames("rgb", record, frames)
+        return [KeyframeRecord.extend(record, event_id=digest({"clip": record.clip_id, "side": side, "p": p, "c": c}),
             event_index=index, hand_side=side, pre_contact_frame=p, contact_frame=c,
             rgb_p=encode_rgb(frames[p]), rgb_c=encode_rgb(frames[c]), keyframe_source=self.name)
             for index, ((c, side), p) in enumerate(zip(events, pre))]
 
-    def _frame_states(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], k: Intrinsics
-                      ) -> dict[str, dict[int, FrameState]]:
+    def _frame_states(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], k: Intrinsics,
+                      cover: "HandCover") -> dict[str, dict[int, FrameState]]:
         """Per side and annotated frame, which tips touch the remembered scene."""
         cfg = self.config
         memory = SceneMemory(cfg.static_tol_m)
-        shape = (record.height, record.width)
         states: dict[str, dict[int, FrameState]] = {side: {} for side in hands}
         for f, depth in iter_depth_frames(self.context, record, range(record.num_frames)):
-            scene = memory.update(depth, self._covered(hands, f, shape, k))
+            scene = memory.update(depth, cover(f))
             for side, hand in ((side, by_frame[f]) for side, by_frame in hands.items() if f in by_frame):
                 states[side][f] = FrameState(tuple(
                     tip_touches(hand.joints_cam[t], scene, k, cfg.finger_radius_m, cfg.touch_tol_m,
@@ -217,28 +219,42 @@ class SidecarKeyframes(Backend):
     def _earliest(self, record: ClipRecord, c: int) -> int:
         return max(0, c - int(round(self.config.max_gap_s * record.fps)))
 
-    def _region_views(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], k: Intrinsics,
-                      contacts: list[int], regions: list[np.ndarray]) -> list[tuple[np.ndarray, dict[int, np.ndarray]]]:
+    def _pre_contact_frames(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], cover: "HandCover",
+                            events: list[tuple[int, str]], regions: list[np.ndarray], k: Intrinsics) -> list[int]:
         """One pass over the depth for all events: per event, the scene remembered at its contact
-        frame over its region, (R,) metres, and each earlier frame's depth there, {frame: (R,)}.
-        A second pass after ``_frame_states`` (replaying the same memory), because the regions are
-        known only once the contacts are, and buffering whole frames until then would not stream."""
+        frame over its region, (R,) metres, and each earlier frame's depth there, {frame: (R,)},
+        from which ``_pre_contact_frame`` picks I_p as the pass reaches the contact frame. A second
+        pass after ``_frame_states`` (replaying the same memory), because the regions are known
+        only once the contacts are, and buffering whole frames until then would not stream. The
+        depth frames [p, c] go to the frame cache for the depth and track stages; frames are held
+        only while they can still be some event's I_p (within ``max_gap_s`` of a coming contact)."""
         memory = SceneMemory(self.config.static_tol_m)
-        views: list[tuple[np.ndarray, dict[int, np.ndarray]]] = [(np.zeros(0), {}) for _ in contacts]
-        for f, depth in iter_depth_frames(self.context, record, range(max(contacts) + 1)):
-            memory.update(depth, self._covered(hands, f, depth.shape, k))
-            for i, (c, region) in enumerate(zip(contacts, regions)):
+        seen: list[dict[int, np.ndarray]] = [{} for _ in events]
+        pre: list[int | None] = [None] * len(events)
+        window: dict[int, np.ndarray] = {}
+        for f, depth in iter_depth_frames(self.context, record, range(max(c for c, _ in events) + 1)):
+            memory.update(depth, cover(f))
+            pending = [i for i, (c, _) in enumerate(events) if f <= c]
+            if any(self._earliest(record, events[i][0]) <= f for i in pending):
+                window[f] = depth
+            for i, ((c, side), region) in enumerate(zip(events, regions)):
                 if self._earliest(record, c) <= f < c:
-                    views[i][1][f] = depth[region]
+                    seen[i][f] = depth[region]
                 elif f == c:
-                    views[i] = (memory.depth[region].copy(), views[i][1])
-        return views
+                    pre[i] = self._pre_contact_frame(record, hands[side], c, region,
+                                                     (memory.depth[region].copy(), seen[i]), k)
+                    keep_frames("depth", record, {g: window[g] for g in range(pre[i], c + 1) if g in window})
+                    seen[i] = {}
+            later = [self._earliest(record, c) for c, _ in events if c > f]
+            for g in [g for g in window if not later or g < min(later)]:
+                del window[g]
+        return pre
 
     def _pre_contact_frame(self, record: ClipRecord, hands: dict[int, Hand], c: int, region: np.ndarray,
                            view: tuple[np.ndarray, dict[int, np.ndarray]], k: Intrinsics) -> int:
         """The latest frame before ``c`` in which the contact ``region`` is in plain view: the hand
         leaves it free and nothing else (an arm) stands in front of the scene remembered there at
-        ``c`` (``view``, from ``_region_views``)."""
+        ``c`` (``view``, from ``_pre_contact_frames``)."""
         cfg = self.config
         scene, seen = view
         shape = (record.height, record.width)
@@ -256,13 +272,41 @@ class SidecarKeyframes(Backend):
         raise Reject(f"no pre-contact frame within {cfg.max_gap_s:g} s of contact (frame {c}) "
                      "with the contact region in view")
 
-    def _covered(self, hands: dict[str, dict[int, Hand]], f: int, shape: tuple[int, int], k: Intrinsics) -> np.ndarray:
-        """(H, W) bool: every annotated hand in frame ``f``, widened by ``hand_clearance_m``."""
-        covered = np.zeros(shape, bool)
-        for by_frame in hands.values():
-            covered |= hand_silhouette(by_frame.get(f), shape, k.fx, self.config.finger_radius_m,
-                                       self.config.hand_clearance_m)
+    def _covered(self, hands: dict[str, dict[int, Hand]], shape: tuple[int, int], k: Intrinsics) -> "HandCover":
+        return HandCover(hands, shape, k.fx, self.config.finger_radius_m, self.config.hand_clearance_m)
+
+
+class HandCover:
+    """(H, W) bool per frame: every annotated hand, widened by ``clearance_m``. Both depth passes
+    of the sidecar backend ask for the same frames, so each is drawn once and kept as its bounding
+    box crop (a hand covers a small part of the frame: a 60 s clip keeps a few MB, not GBs)."""
+
+    def __init__(self, hands: dict[str, dict[int, Hand]], shape: tuple[int, int], fx: float,
+                 finger_radius_m: float, clearance_m: float):
+        self.hands, self.shape, self.fx = hands, shape, fx
+        self.finger_radius_m, self.clearance_m = finger_radius_m, clearance_m
+        self._crops: dict[int, tuple[int, int, np.ndarray] | None] = {}
+
+    def __call__(self, f: int) -> np.ndarray:
+        if f not in self._crops:
+            self._crops[f] = self._draw(f)
+        covered = np.zeros(self.shape, bool)
+        crop = self._crops[f]
+        if crop is not None:
+            y0, x0, patch = crop
+            covered[y0:y0 + patch.shape[0], x0:x0 + patch.shape[1]] = patch
         return covered
+
+    def _draw(self, f: int) -> tuple[int, int, np.ndarray] | None:
+        drawn = [hand_silhouette(by_frame[f], self.shape, self.fx, self.finger_radius_m, self.clearance_m)
+                 for by_frame in self.hands.values() if f in by_frame]
+        if not drawn:
+            return None
+        covered = np.logical_or.reduce(drawn)
+        ys, xs = np.nonzero(covered.any(axis=1))[0], np.nonzero(covered.any(axis=0))[0]
+        if not len(ys):
+            return None
+        return int(ys[0]), int(xs[0]), covered[ys[0]:ys[-1] + 1, xs[0]:xs[-1] + 1].copy()
 
 
 # ---------------------------------------------------------------- the pixel path (no depth)

@@ -145,7 +145,7 @@ class DepthGrabCutMask(Backend):
         region, height = self._peel_supporting_face(region, points, free, grasp, tips, height, k.fx)
         region = grow_into(region, free & (height > cfg.grow_height_m), cfg.grow_px)
         region = self._refine(region, depth, height, hand_p, decode_rgb(record.rgb_p))
-        return [MaskRecord(**record.model_dump(), mask_p=encode_mask(region), mask_source=self.name)]
+        return [MaskRecord.extend(record, mask_p=encode_mask(region), mask_source=self.name)]
 
     def _hand_pixels(self, record: DepthRecord, k: Intrinsics, frame: int, shape) -> np.ndarray:
         hand = hands_by_frame(record, record.hand_side).get(frame)
@@ -269,7 +269,7 @@ class MotionGrabCutMask(Backend):
         region = self._grabcut(rgb_p, tips, moving, hand_p, palm)
         if region is None:
             raise Reject("mask: no object region where the fingertips close (colour model failed)")
-        return [MaskRecord(**record.model_dump(), mask_p=encode_mask(region), mask_source=self.name)]
+        return [MaskRecord.extend(record, mask_p=encode_mask(region), mask_source=self.name)]
 
     def _tips_area(self, hand: Hand, shape, palm: float) -> np.ndarray:
         """(H, W) bool: the hull of the thumb/index/middle tips, a fifth of the palm wider."""

@@ -141,7 +141,7 @@ class GroundedSam2Mask(ModelBackend):
             mask &= ~hand_mask(at_p.joints_uv, at_p.joints_cam, mask.shape, float(record.fx), 0.008, 2)
         if not mask.any():
             raise Reject("grounded-sam2: SAM2's mask in the chosen box is empty")
-        return [MaskRecord(**record.model_dump(), mask_p=encode_mask(mask), mask_source=self.source)]
+        return [MaskRecord.extend(record, mask_p=encode_mask(mask), mask_source=self.source)]
 
     # --- the models (in the pool actor) ----------------------------------------------------
     def batch_infer(self, items: list[GroundingItem]) -> list[GroundingResult]:

@@ -131,8 +131,7 @@ class FingerPairPose(Backend):
             rot = gripper_rotation(tips[a], tips[b], n_palm)
         except ValueError as e:
             raise Reject(f"pose: degenerate hand ({e})") from None
-        return [PoseRecord(
-            **record.model_dump(), finger_pair=pair, grasp_centre_cam=((tips[a] + tips[b]) / 2).tolist(),
+        return [PoseRecord.extend(record, finger_pair=pair, grasp_centre_cam=((tips[a] + tips[b]) / 2).tolist(),
             palm_normal_cam=n_palm.tolist(), quat_wxyz=quat_from_matrix(rot).tolist(), pose_source=self.name)]
 
     def _pair(self, record: HandRecord, tips: dict[str, np.ndarray], k: Intrinsics) -> str:

@@ -147,7 +147,7 @@ class LucasKanadeTrack(Backend):
             depth = next(depths)[1] if depths is not None else None
             pts, lost = self._step(prev, gray, pts, lost, motion, covered, depth, z_start)
             prev = gray
-        return [TrackRecord(**record.model_dump(), track_points_p=start.ravel().tolist(),
+        return [TrackRecord.extend(record, track_points_p=start.ravel().tolist(),
                             track_points_c=pts.ravel().tolist(), track_occluded=lost.tolist(),
                             track_source=self.name)]
 
@@ -162,10 +162,18 @@ class LucasKanadeTrack(Backend):
         cfg = self.config
         lk = dict(winSize=(cfg.win_px, cfg.win_px), maxLevel=cfg.pyramid_levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
-        nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev, gray, pts.reshape(-1, 1, 2), None, **lk)
-        back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray, prev, nxt, None, **lk)
-        nxt, back = nxt.reshape(-1, 2), back.reshape(-1, 2)
-        good = (st.ravel() == 1) & (st_b.ravel() == 1) & (np.linalg.norm(back - pts, axis=1) < cfg.fb_max_px)
+        # LK only for the points still followed (a lost point's flow would be thrown away), and
+        # the backward check only where the forward flow converged: the same result, less work
+        nxt, good = pts.copy(), np.zeros(len(pts), bool)
+        live = np.flatnonzero(~lost)
+        if len(live):
+            fwd, st, _ = cv2.calcOpticalFlowPyrLK(prev, gray, pts[live].reshape(-1, 1, 2), None, **lk)
+            fwd, ok = fwd.reshape(-1, 2), st.ravel() == 1
+            nxt[live] = fwd
+            if ok.any():
+                back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray, prev, fwd[ok].reshape(-1, 1, 2), None, **lk)
+                fb_ok = (st_b.ravel() == 1) & (np.linalg.norm(back.reshape(-1, 2) - pts[live][ok], axis=1) < cfg.fb_max_px)
+                good[live[ok]] = fb_ok
         occluded = sample_at(covered, nxt) | sample_at(covered, pts)
         if depth is not None:  # something in front of the point now
             z_now = sample_at(depth, pts)
