@@ -158,8 +158,18 @@ class SidecarKeyframes(Backend):
         if not events:
             raise Reject("no contact: no frame where two of the thumb/index/middle tips touch the "
                          "object with the hand at rest")
-        regions = [self._contact_region(record, hands[side][c], states[side][c], k) for c, side in events]
-        pre = self._pre_contact_frames(record, hands, cover, events, regions, k)
+        cfg = self.config
+        regions = [self._contact_region(record, hands[side][c], states[side][c], k, cfg.contact_region_m)
+                   for c, side in events]
+        patches = [self._contact_region(record, hands[side][c], states[side][c], k, cfg.contact_patch_m)[region]
+                   for (c, side), region in zip(events, regions)]  # within the region: the patch is smaller
+        pre, brushed, no_view = self._pre_contact_frames(record, hands, cover, events, regions, patches, k)
+        kept = [i for i in range(len(events)) if pre[i] is not None and i not in brushed]
+        if not kept:
+            raise Reject(no_view[0] if no_view else
+                         "no grasp: every touch was followed by another touch of the same hand without the "
+                         "object moving (a brush or a pass over it)")
+        events, pre = [events[i] for i in kept], [pre[i] for i in kept]
         # depth and track read frames [p, c] again: keep them decoded (stages/common.FrameCache)
         spans = sorted({f for (c, _), p in zip(events, pre) for f in range(p, c + 1)})
         frames = read_rgb_frames(self.context, record, spans)
@@ -209,31 +219,43 @@ class SidecarKeyframes(Backend):
             events.append(preferred[0][0])
         return events
 
-    def _contact_region(self, record: ClipRecord, hand_c: Hand, state: FrameState, k: Intrinsics) -> np.ndarray:
-        """(H, W) bool: the capsule through the tips that touch at contact, ``contact_region_m`` wide."""
+    def _contact_region(self, record: ClipRecord, hand_c: Hand, state: FrameState, k: Intrinsics,
+                        radius_m: float) -> np.ndarray:
+        """(H, W) bool: the capsule through the tips that touch at contact, ``radius_m`` around them
+        (the surface the grasp closes on lies between them)."""
         touching = [t for t, on in zip(TIP_IDS, state.touching) if on]
         tips = hand_c.joints_cam[touching]
-        radius_px = k.fx * self.config.contact_region_m / max(float(tips[:, 2].mean()), 0.05)
+        radius_px = k.fx * radius_m / max(float(tips[:, 2].mean()), 0.05)
         return disc_mask((record.height, record.width), project(tips, *k.as_tuple()), radius_px)
 
     def _earliest(self, record: ClipRecord, c: int) -> int:
         return max(0, c - int(round(self.config.max_gap_s * record.fps)))
 
     def _pre_contact_frames(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], cover: "HandCover",
-                            events: list[tuple[int, str]], regions: list[np.ndarray], k: Intrinsics) -> list[int]:
+                            events: list[tuple[int, str]], regions: list[np.ndarray], patches: list[np.ndarray],
+                            k: Intrinsics) -> tuple[list[int | None], set[int], list[str]]:
         """One pass over the depth for all events: per event, the scene remembered at its contact
         frame over its region, (R,) metres, and each earlier frame's depth there, {frame: (R,)},
         from which ``_pre_contact_frame`` picks I_p as the pass reaches the contact frame. A second
-        pass after ``_frame_states`` (replaying the same memory), because the regions are known
+        pass after ``_frame_states`` (replaying the same memory), because the patches are known
         only once the contacts are, and buffering whole frames until then would not stream. The
         depth frames [p, c] go to the frame cache for the depth and track stages; frames are held
-        only while they can still be some event's I_p (within ``max_gap_s`` of a coming contact)."""
+        only while they can still be some event's I_p (within ``max_gap_s`` of a coming contact).
+
+        Returns I_p per event (None where none is in view, with the reason in the third list) and
+        the events that were brushes (``_brushed``)."""
         memory = SceneMemory(self.config.static_tol_m)
         seen: list[dict[int, np.ndarray]] = [{} for _ in events]
         pre: list[int | None] = [None] * len(events)
+        no_view: list[str] = []
+        left = self._left_frames(hands, events)
+        at_c: dict[int, np.ndarray] = {}
+        after: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         window: dict[int, np.ndarray] = {}
-        for f, depth in iter_depth_frames(self.context, record, range(max(c for c, _ in events) + 1)):
-            memory.update(depth, cover(f))
+        last = max([c for c, _ in events] + [g for g in left.values() if g is not None])
+        for f, depth in iter_depth_frames(self.context, record, range(last + 1)):
+            covered = cover(f)
+            memory.update(depth, covered)
             pending = [i for i, (c, _) in enumerate(events) if f <= c]
             if any(self._earliest(record, events[i][0]) <= f for i in pending):
                 window[f] = depth
@@ -241,36 +263,88 @@ class SidecarKeyframes(Backend):
                 if self._earliest(record, c) <= f < c:
                     seen[i][f] = depth[region]
                 elif f == c:
-                    pre[i] = self._pre_contact_frame(record, hands[side], c, region,
-                                                     (memory.depth[region].copy(), seen[i]), k)
-                    keep_frames("depth", record, {g: window[g] for g in range(pre[i], c + 1) if g in window})
+                    at_c[i] = memory.depth[region].copy()
+                    try:
+                        pre[i] = self._pre_contact_frame(record, hands[side], c, region, patches[i],
+                                                         (at_c[i], seen[i]), k)
+                        keep_frames("depth", record, {g: window[g] for g in range(pre[i], c + 1) if g in window})
+                    except Reject as e:
+                        no_view.append(str(e))
                     seen[i] = {}
+                if left.get(i) == f:
+                    after[i] = (depth[region][patches[i]], covered[region][patches[i]])
             later = [self._earliest(record, c) for c, _ in events if c > f]
             for g in [g for g in window if not later or g < min(later)]:
                 del window[g]
-        return pre
+        brushed = {i for i in left if self._brushed(at_c[i][patches[i]] if i in at_c else None, after.get(i))}
+        return pre, brushed, no_view
+
+    def _left_frames(self, hands: dict[str, dict[int, Hand]], events: list[tuple[int, str]]) -> dict[int, int | None]:
+        """For each event followed by a later event of the same hand: the first frame between them
+        in which the hand has left the touched object (fingertips ``leave_m`` from where they
+        touched), None if it never left (it settled its grasp on the same object)."""
+        out: dict[int, int | None] = {}
+        for i, (c, side) in enumerate(events):
+            nxt = [c2 for c2, s2 in events[i + 1:] if s2 == side]
+            if not nxt:
+                continue
+            tips_c = hands[side][c].joints_cam[list(TIP_IDS)]
+            out[i] = next((f for f in range(c + 1, nxt[0]) if f in hands[side] and np.max(np.linalg.norm(
+                hands[side][f].joints_cam[list(TIP_IDS)] - tips_c, axis=1)) >= self.config.leave_m), None)
+        return out
+
+    def _brushed(self, at_c: np.ndarray | None, after: tuple[np.ndarray, np.ndarray] | None) -> bool:
+        """Whether a touch that another touch of the same hand follows was no grasp: the hand left
+        and the contact patch (``at_c``, (R,) metres remembered at contact) still holds the same
+        surface (``after``: depth and hand cover there once the hand had left), or the hand never
+        left (the later touch is the settled grasp of the same object). A grasped object goes
+        with the hand; a brushed or passed-over one stays where it was."""
+        if at_c is None or after is None:
+            return True
+        depth, covered = after
+        usable = (at_c > 0) & (depth > 0) & ~covered
+        if usable.sum() < max(3, 0.3 * len(at_c)):
+            return False  # the patch is out of sight: no evidence either way, keep the event
+        moved = np.abs(depth[usable] - at_c[usable]) > self.config.static_tol_m * 2
+        return bool(moved.mean() < self.config.moved_fraction_min)
 
     def _pre_contact_frame(self, record: ClipRecord, hands: dict[int, Hand], c: int, region: np.ndarray,
-                           view: tuple[np.ndarray, dict[int, np.ndarray]], k: Intrinsics) -> int:
-        """The latest frame before ``c`` in which the contact ``region`` is in plain view: the hand
-        leaves it free and nothing else (an arm) stands in front of the scene remembered there at
-        ``c`` (``view``, from ``_pre_contact_frames``)."""
+                           patch: np.ndarray, view: tuple[np.ndarray, dict[int, np.ndarray]], k: Intrinsics) -> int:
+        """I_p: the latest frame before ``c`` in which the contact ``region`` is in plain view (the
+        hand leaves it free and at most ``occluded_fraction_max`` of it lies behind anything, an
+        arm, nearer than the scene remembered there at ``c``: ``view``, from
+        ``_pre_contact_frames``). Failing that, the latest frame that shows the contact ``patch``
+        ((R,) bool within the region): at most that fraction of it under the hand's silhouette or
+        behind something. The paper's I_p shows the object unoccluded where it will be touched; a
+        hand that starts close by (at a handle) may stay near the patch in every earlier frame."""
         cfg = self.config
         scene, seen = view
         shape = (record.height, record.width)
-        for p in range(c - cfg.min_gap_frames, self._earliest(record, c) - 1, -1):
-            hand = hands.get(p)
-            if hand is not None:
-                silhouette = hand_mask(hand.joints_uv, hand.joints_cam, shape, k.fx, cfg.finger_radius_m,
-                                       cfg.hand_margin_px)
-                if (silhouette & region).any():
-                    continue
-            z = seen[p]
-            in_front = (z > 0) & (scene > 0) & (z < scene - cfg.occluder_m)
-            if in_front.mean() <= cfg.occluded_fraction_max:
+        candidates = range(c - cfg.min_gap_frames, self._earliest(record, c) - 1, -1)
+        silhouettes: dict[int, np.ndarray] = {}
+        for p in candidates:
+            in_front = self._in_front(seen[p], scene)
+            silhouettes[p] = self._silhouette(hands.get(p), shape, k)[region]
+            if not silhouettes[p].any() and in_front.mean() <= cfg.occluded_fraction_max:
+                return p
+        # sensor depth flickers at the object's edges, and a small patch is mostly edge: what the
+        # depth test finds "in front" in the patch's clearest frame is its noise floor, not an arm
+        floor = min((self._in_front(seen[p], scene)[patch].mean() for p in candidates), default=0.0)
+        for p in candidates:
+            covered = self._in_front(seen[p], scene)[patch] | silhouettes[p][patch]
+            if covered.mean() <= floor + cfg.occluded_fraction_max:
                 return p
         raise Reject(f"no pre-contact frame within {cfg.max_gap_s:g} s of contact (frame {c}) "
                      "with the contact region in view")
+
+    def _in_front(self, z: np.ndarray, scene: np.ndarray) -> np.ndarray:
+        return (z > 0) & (scene > 0) & (z < scene - self.config.occluder_m)
+
+    def _silhouette(self, hand: Hand | None, shape: tuple[int, int], k: Intrinsics) -> np.ndarray:
+        if hand is None:
+            return np.zeros(shape, bool)
+        return hand_mask(hand.joints_uv, hand.joints_cam, shape, k.fx, self.config.finger_radius_m,
+                         self.config.hand_margin_px)
 
     def _covered(self, hands: dict[str, dict[int, Hand]], shape: tuple[int, int], k: Intrinsics) -> "HandCover":
         return HandCover(hands, shape, k.fx, self.config.finger_radius_m, self.config.hand_clearance_m)

@@ -143,13 +143,23 @@ class LucasKanadeTrack(Backend):
         pts, lost, motion = start.copy(), np.zeros(len(start), bool), ObjectMotion(start, cfg)
         for f, rgb in frames:
             gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-            covered = hand_silhouette(hands.get(f), gray.shape, k.fx, cfg.finger_radius_m, cfg.hand_clearance_m)
+            covered = self._near_hand(hands.get(f), gray.shape, k.fx)
             depth = next(depths)[1] if depths is not None else None
             pts, lost = self._step(prev, gray, pts, lost, motion, covered, depth, z_start)
             prev = gray
         return [TrackRecord.extend(record, track_points_p=start.ravel().tolist(),
                             track_points_c=pts.ravel().tolist(), track_occluded=lost.tolist(),
                             track_source=self.name)]
+
+    def _near_hand(self, hand, shape: tuple[int, int], fx: float) -> np.ndarray:
+        """(H, W) bool: where LK cannot be trusted for the hand's sake: the hand (widened by
+        ``hand_clearance_m``) and half an LK window around it. A window that sees part of a moving
+        hand follows the hand: on a thin handle next to the fingers every point would be dragged."""
+        covered = hand_silhouette(hand, shape, fx, self.config.finger_radius_m, self.config.hand_clearance_m)
+        half = self.config.win_px // 2
+        if hand is None or half < 1:
+            return covered
+        return cv2.dilate(covered.astype(np.uint8), np.ones((2 * half + 1, 2 * half + 1), np.uint8)).astype(bool)
 
     def _step(self, prev: np.ndarray, gray: np.ndarray, pts: np.ndarray, lost: np.ndarray,
               motion: ObjectMotion, covered: np.ndarray, depth: np.ndarray | None, z_start: np.ndarray
@@ -175,9 +185,10 @@ class LucasKanadeTrack(Backend):
                 fb_ok = (st_b.ravel() == 1) & (np.linalg.norm(back.reshape(-1, 2) - pts[live][ok], axis=1) < cfg.fb_max_px)
                 good[live[ok]] = fb_ok
         occluded = sample_at(covered, nxt) | sample_at(covered, pts)
-        if depth is not None:  # something in front of the point now
-            z_now = sample_at(depth, pts)
-            occluded |= (z_start > 0) & (z_now > 0) & (z_now < z_start - cfg.occlusion_depth_m)
+        if depth is not None:  # something in front of the point now, where it was or where LK took it
+            for where in (pts, nxt):  # (LK drags points along the edge of a hand that comes in front)
+                z_now = sample_at(depth, where)
+                occluded |= (z_start > 0) & (z_now > 0) & (z_now < z_start - cfg.occlusion_depth_m)
         seen = good & ~occluded & ~lost
         predicted = motion.update(seen, nxt)
         seen &= np.linalg.norm(nxt - predicted, axis=1) < cfg.motion_tol_px

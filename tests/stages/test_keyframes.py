@@ -256,3 +256,57 @@ def test_pixel_path_unknown_verifier_is_a_config_error(chain_no_depth):
 
     with pytest.raises(ConfigError, match="unknown keyframes verifier 'gemini'; known: none"):
         _run(chain_no_depth, [], verifier="gemini")
+
+
+def test_a_hand_that_never_leaves_the_region_still_gives_i_p_where_the_patch_shows(chain):
+    """A grasp that starts close to the part (a handle): with the strict region never free of the
+    hand, I_p is the latest frame that shows the contact patch, no earlier than the strict one."""
+    clips = chain.input_of(STAGE)
+    strict = {ev.clip_id: ev for ev in _run(chain, clips).outputs}
+    near = _run(chain, clips, contact_region_m=0.5)  # 50 cm: the hand is always that close
+    assert near.rejects == [] and len(near.outputs) == len(strict)
+    for ev in near.outputs:
+        base = strict[ev.clip_id]
+        assert ev.contact_frame == base.contact_frame
+        assert base.pre_contact_frame <= ev.pre_contact_frame < ev.contact_frame
+    # a patch the hand covers in every candidate frame is still a reject
+    covered = _run(chain, clips[:1], contact_region_m=0.5, contact_patch_m=0.5, occluded_fraction_max=0.0)
+    assert covered.outputs == [] and "contact region in view" in covered.rejects[0].reason
+
+
+def _sidecar_backend(chain, **config):
+    from human2afford.config import PipelineConfig
+    from stages.keyframes import SidecarKeyframes
+    cfg = PipelineConfig().stage_config(STAGE).model_copy(update=config)
+    return SidecarKeyframes(KeyframesStage.config_model.model_validate(cfg.model_dump()), chain.context)
+
+
+def test_a_touch_is_a_brush_when_the_patch_stays_as_it_was_after_the_hand_left(chain):
+    kf = _sidecar_backend(chain)
+    at_c = np.full(40, 0.60, np.float32)
+    free = np.zeros(40, bool)
+    assert kf._brushed(at_c, (at_c + 0.001, free))  # the surface is still there: a brush
+    assert not kf._brushed(at_c, (at_c + 0.05, free))  # the object went with the hand: a grasp
+    half = at_c.copy()
+    half[:20] += 0.05
+    assert not kf._brushed(at_c, (half, free))  # half of it changed (>= moved_fraction_min)
+    assert not kf._brushed(at_c, (at_c, np.ones(40, bool)))  # hidden by the hand: no evidence, kept
+    assert kf._brushed(at_c, None)  # the hand never left before touching again: superseded
+
+
+def test_left_frames_only_for_touches_the_same_hand_follows(chain):
+    from stages.common import Hand
+    kf = _sidecar_backend(chain)
+
+    def hand(f, x):
+        cam = np.zeros((21, 3))
+        cam[:, 0], cam[:, 2] = x, 0.6
+        return Hand(frame=f, side="right", joints_cam=cam, joints_uv=np.zeros((21, 2)))
+
+    track = {f: hand(f, 0.0 if f <= 12 else 0.01 * (f - 12)) for f in range(40)}
+    hands = {"right": track, "left": {f: hand(f, 0.0) for f in range(40)}}
+    events = [(10, "right"), (12, "left"), (30, "right"), (35, "right")]
+    left = kf._left_frames(hands, events)
+    # right at 10 leaves at 17 (5 cm); left at 12 and right at 35 have no later touch of their hand;
+    # right at 30 is followed by 35 and the hand (moving 1 cm a frame) is 5 cm away by frame 35 only
+    assert left == {0: 17, 2: None}
