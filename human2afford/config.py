@@ -100,6 +100,7 @@ class KeyframesConfig(StageConfig):
     occluder_m: float = Field(0.03, gt=0, description="depth this much nearer than the remembered scene is something in front of the object")
     occluded_fraction_max: float = Field(0.1, ge=0, le=1, description="I_p may have at most this fraction of the contact patch covered (by the hand or by anything in front of it)")
     leave_m: float = Field(0.05, gt=0, description="a hand has left a touched object once its fingertips are this far from where they touched it")
+    joint_noise_m: float = Field(0.0005, ge=0, description="given joints noisier than this (per-coordinate std, estimated from their accelerations) are averaged over smooth_frames, and the rest limits raised to their noise floor (noise_factor)")
     moved_fraction_min: float = Field(0.3, ge=0, le=1, description="grasp evidence: once the hand has left, at least this fraction of the contact patch's depth has changed (the object went with the hand)")
     # --- the pixel path (``pixels``: no depth; given or estimated hands) ---
     hand_model: HandPoseConfig = Field(default_factory=HandPoseConfig, description="hand estimator for clips without sidecar hands (h2a hands shows what it finds)")

@@ -111,6 +111,21 @@ class SceneMemory:
         return self.depth
 
 
+def joint_noise_m(hands: dict[int, Hand]) -> float:
+    """Per-coordinate noise std (metres) of the fingertips' 3-D joints, from their second
+    differences over consecutive frames: a moving hand's path is smooth (small accelerations),
+    white noise of std s gives second differences of std s * sqrt(6). Robust: the median
+    absolute value over 0.6745. 0 for fewer than 3 consecutive frames."""
+    frames = sorted(hands)
+    triples = [(a, b, c) for a, b, c in zip(frames, frames[1:], frames[2:]) if c - a == 2]
+    if not triples:
+        return 0.0
+    ids = list(TIP_IDS)
+    second = np.stack([hands[a].joints_cam[ids] - 2 * hands[b].joints_cam[ids] + hands[c].joints_cam[ids]
+                       for a, b, c in triples])
+    return float(np.median(np.abs(second)) / 0.6745 / np.sqrt(6.0))
+
+
 def shape_change(a: Hand, b: Hand) -> float:
     """Largest change (metres) of the distances among key joints between two frames: zero when the
     hand keeps its shape, whatever the camera does."""
@@ -201,16 +216,23 @@ class SidecarKeyframes(Backend):
         then the longest; with no resting frame at all, the frame where the hand moves least."""
         cfg = self.config
         events = []
+        speed_m, motion_m = cfg.rest_speed_m, cfg.rest_motion_m
+        if joint_noise_m(hands) > cfg.joint_noise_m:
+            # noisy joints: averaged before the rest test (touching is still judged on the raw ones),
+            # and the limits raised to their noise floor; clean joints are not averaged, since
+            # averaging delays the first resting frame by one
+            hands = smooth(hands, cfg.smooth_frames)
+            speed_m, motion_m = self._rest_limits(hands)
         for spell in _runs([f for f in sorted(states) if states[f].contact]):
             steps = {f: (shape_change(hands[f], hands[f + 1]), tip_motion(hands[f], hands[f + 1]))
                      for f in range(spell[0] - cfg.rest_frames, spell[-1] + 1) if f in hands and f + 1 in hands}
-            changing = {f for f, (shape, _) in steps.items() if shape > cfg.rest_speed_m}
-            resting = [f for f in spell if f in steps and f not in changing and steps[f][1] <= cfg.rest_motion_m]
+            changing = {f for f, (shape, _) in steps.items() if shape > speed_m}
+            resting = [f for f in spell if f in steps and f not in changing and steps[f][1] <= motion_m]
             runs = _runs(resting)
             if not runs:
                 moving = [f for f in spell if f in steps]
                 if moving:
-                    events.append(min(moving, key=lambda f: steps[f][0] / cfg.rest_speed_m + steps[f][1] / cfg.rest_motion_m))
+                    events.append(min(moving, key=lambda f: steps[f][0] / speed_m + steps[f][1] / motion_m))
                 continue
             long_enough = [r for r in runs if len(r) >= cfg.rest_frames]
             after_closing = [r for r in runs if any(f < r[0] for f in changing)]
@@ -218,6 +240,20 @@ class SidecarKeyframes(Backend):
                          or [max(runs, key=len)])
             events.append(preferred[0][0])
         return events
+
+    def _rest_limits(self, hands: dict[int, Hand]) -> tuple[float, float]:
+        """(shape change, fingertip motion) per frame, metres, below which the hand is at rest:
+        ``rest_speed_m`` and ``rest_motion_m``, each raised to ``noise_factor`` times the joints'
+        own noise floor (the 10th percentile of their frame-to-frame changes: a hand is still in
+        at least a tenth of a clip) when that is larger. Annotated joints jitter by a millimetre or
+        two (triangulation, fitting), which alone exceeds a fixed limit in most frames."""
+        cfg = self.config
+        pairs = [(hands[f], hands[f + 1]) for f in sorted(hands) if f + 1 in hands]
+        if len(pairs) < 10:
+            return cfg.rest_speed_m, cfg.rest_motion_m
+        shape = np.percentile([shape_change(a, b) for a, b in pairs], 10)
+        motion = np.percentile([tip_motion(a, b) for a, b in pairs], 10)
+        return max(cfg.rest_speed_m, cfg.noise_factor * float(shape)), max(cfg.rest_motion_m, cfg.noise_factor * float(motion))
 
     def _contact_region(self, record: ClipRecord, hand_c: Hand, state: FrameState, k: Intrinsics,
                         radius_m: float) -> np.ndarray:

@@ -310,3 +310,16 @@ def test_left_frames_only_for_touches_the_same_hand_follows(chain):
     # right at 10 leaves at 17 (5 cm); left at 12 and right at 35 have no later touch of their hand;
     # right at 30 is followed by 35 and the hand (moving 1 cm a frame) is 5 cm away by frame 35 only
     assert left == {0: 17, 2: None}
+
+
+def test_joint_noise_is_estimated_from_accelerations_not_motion():
+    from stages.common import Hand
+    from stages.keyframes import joint_noise_m
+    rng = np.random.default_rng(0)
+    t = np.arange(60)[:, None, None]
+    path = np.zeros((60, 21, 3)) + 0.004 * t + 0.00005 * t ** 2 / 2  # 4 mm/frame, accelerating
+    clean = {f: Hand(f, "right", path[f], np.zeros((21, 2))) for f in range(60)}
+    noisy = {f: Hand(f, "right", path[f] + rng.normal(0, 0.001, (21, 3)), np.zeros((21, 2))) for f in range(60)}
+    assert joint_noise_m(clean) < 0.0001  # a fast, smooth path is not noise
+    assert 0.0008 < joint_noise_m(noisy) < 0.0012  # 1 mm of white noise
+    assert joint_noise_m({0: clean[0], 5: clean[5]}) == 0.0  # no consecutive frames
