@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from schemas.arrow import F32List, F32x2, F32x3, F32x4, Float32, Int32, Record
 
@@ -25,6 +25,15 @@ def _finite(values: list[float], n: int | None, what: str) -> list[float]:
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"{what}: non-finite value")
     return values
+
+
+def _instruction_source(data):
+    """Before validation: a record built without ``instruction_source`` has its description from
+    the sidecar (or the dataset's narration) when it has one, else none."""
+    if isinstance(data, dict) and data.get("instruction_source") is None:
+        described = any(data.get(k) for k in ("instruction", "action", "object_category"))
+        data = {**data, "instruction_source": "sidecar" if described else "none"}
+    return data
 
 
 class HandAnnotation(BaseModel):
@@ -91,6 +100,14 @@ class KeyframeRecord(ClipRecord):
     rgb_p: bytes
     rgb_c: bytes
     keyframe_source: str
+    # who described the clip (instruction, action, object_category): "sidecar", "vlm" (the keyframes
+    # verifier's description), "sidecar+vlm" (the VLM filled what the sidecar left empty), "none"
+    instruction_source: str = "none"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_instruction_source(cls, data):
+        return _instruction_source(data)
 
 
 class DepthRecord(KeyframeRecord):
@@ -184,11 +201,17 @@ class TrainingSample(Record):
     keyframe_source: str
     intrinsics_source: str
     contact_xyz_source: str
+    instruction_source: str = "none"  # as KeyframeRecord's (set from the record's description when not given)
     clip_id: str
     event_index: Int32
     grasp_centre_cam: F32List
     gmm_components: Int32
     contact_support: Int32
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_instruction_source(cls, data):
+        return _instruction_source(data)
 
     @field_validator("contact_uv")
     @classmethod

@@ -37,7 +37,8 @@ class TrainingSampleWriter(Backend):
             contact_quat_wxyz=r.quat_wxyz, finger_pair=r.finger_pair, hand_side=r.hand_side,
             depth_source=r.depth_source, mask_source=r.mask_source, hand_source=r.hand_source,
             track_source=r.track_source, keyframe_source=r.keyframe_source,
-            intrinsics_source=r.intrinsics_source, contact_xyz_source=r.contact_xyz_source, clip_id=r.clip_id,
+            intrinsics_source=r.intrinsics_source, contact_xyz_source=r.contact_xyz_source,
+            instruction_source=r.instruction_source, clip_id=r.clip_id,
             event_index=r.event_index, grasp_centre_cam=r.grasp_centre_cam, gmm_components=r.gmm_components,
             contact_support=r.contact_support)]
 

@@ -32,7 +32,8 @@ class DroidSampleWriter(Backend):
             contact_quat_wxyz=r.quat_wxyz, finger_pair="thumb-index", hand_side="right",
             depth_source=r.depth_source, mask_source=r.mask_source, hand_source="droid-kinematics",
             track_source="none", keyframe_source=r.keyframe_source, intrinsics_source=r.intrinsics_source,
-            contact_xyz_source="kinematics", clip_id=r.clip_id, event_index=r.event_index,
+            contact_xyz_source="kinematics",
+            instruction_source="droid" if r.instruction else "none", clip_id=r.clip_id, event_index=r.event_index,
             grasp_centre_cam=r.contact_xyz, gmm_components=0, contact_support=0)]
 
 

@@ -322,9 +322,13 @@ class NoVerifier:
         """None to keep the event, else why it is dropped."""
         return None
 
+    def description(self, record: ClipRecord, event: PixelEvent) -> dict[str, str]:
+        """What the verifier says the kept event shows (instruction, action, object_category)."""
+        return {}
+
 
 VERIFIERS = {"none": NoVerifier}
-from stages.vlm import VlmVerifier  # noqa: E402 -- the OpenAI-compatible VLM verifier (stages/vlm.py)
+from stages.vlm import DESCRIBED, VlmVerifier, described  # noqa: E402 -- the OpenAI-compatible VLM verifier (stages/vlm.py)
 VERIFIERS["vlm"] = VlmVerifier
 
 
@@ -373,7 +377,8 @@ class PixelKeyframes(Backend):
             raise Reject(dropped[0][1])
         record_hands = self._record_hands(record, hands, [e for e, _ in kept])
         return [KeyframeRecord(
-            **record.model_dump(exclude={"hands", "hands_source"}), hands=record_hands, hands_source=source,
+            **record.model_dump(exclude={"hands", "hands_source", *DESCRIBED}),
+            **described(record, self.verifier.description(record, e)), hands=record_hands, hands_source=source,
             event_id=digest({"clip": record.clip_id, "side": e.side, "p": e.pre, "c": e.contact}),
             event_index=index, hand_side=e.side, pre_contact_frame=e.pre, contact_frame=e.contact,
             rgb_p=encode_rgb(rgb[e.pre]), rgb_c=encode_rgb(rgb[e.contact]), keyframe_source=self.name)

@@ -45,6 +45,24 @@ SYSTEM_PROMPT = (
     '"reason" (one short sentence).')
 
 
+DESCRIBED = ("instruction", "action", "object_category")
+
+
+def described(record: ClipRecord, vlm: dict[str, str]) -> dict[str, str | None]:
+    """The sample's instruction, action and object_category, and ``instruction_source``.
+
+    The sidecar's values (a human's narration, or the dataset's) win; the VLM's description
+    ``vlm`` fills only what the sidecar left empty. ``instruction_source``: ``sidecar`` (all as the
+    sidecar gave), ``vlm`` (the sidecar gave none of them), ``sidecar+vlm`` (the VLM filled some),
+    ``none`` (nobody described the clip)."""
+    given = {k: getattr(record, k) or None for k in DESCRIBED}
+    out = {k: given[k] or vlm.get(k) for k in DESCRIBED}
+    from_sidecar = any(given.values())
+    from_vlm = any(out[k] and not given[k] for k in DESCRIBED)
+    source = {(True, False): "sidecar", (False, True): "vlm", (True, True): "sidecar+vlm"}.get((from_sidecar, from_vlm), "none")
+    return {**out, "instruction": out["instruction"] or "", "instruction_source": source}
+
+
 class VlmVerdict(BaseModel):
     contact: bool
     pre_contact_free: bool
@@ -102,17 +120,23 @@ class VlmClient:
         """The cached verdict, else ask (with retries; ``messages`` built only then); raises
         :class:`VlmError` when every try failed."""
         path = self.cache_dir / f"{key}.json"
-        if path.exists():
-            try:
-                return VlmVerdict.model_validate_json(path.read_text())
-            except (ValidationError, OSError):
-                pass  # a damaged cache entry is asked again
+        cached = self.cached(key)
+        if cached is not None:
+            return cached
         verdict = self._ask_with_retries(messages())
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(verdict.model_dump_json())
         tmp.replace(path)  # atomic: a killed run leaves no half-written answer
         return verdict
+
+    def cached(self, key: str) -> VlmVerdict | None:
+        """The verdict cached under ``key``, if there is a valid one (a damaged entry is asked again)."""
+        path = self.cache_dir / f"{key}.json"
+        try:
+            return VlmVerdict.model_validate_json(path.read_text()) if path.exists() else None
+        except (ValidationError, OSError):
+            return None
 
     def _ask_with_retries(self, messages: list[dict]) -> VlmVerdict:
         wait, last = self.config.backoff_s, "no try"
@@ -168,20 +192,23 @@ class VlmVerifier:
     def requirements(config: KeyframesConfig) -> list[str]:
         return VlmClient(config.vlm).requirements()
 
-    def _verdict(self, record: ClipRecord, event) -> VlmVerdict:
+    def _key(self, record: ClipRecord, event) -> tuple[str, tuple[int, int]]:
         frames = (int(event.pre), int(event.contact))
         prompt = SYSTEM_PROMPT + "\n" + self._text(record, event)
-        return self.client.verdict(self.client.cache_key(record.clip_id, frames, prompt),
-                                   lambda: self._messages(record, event, frames))
+        return self.client.cache_key(record.clip_id, frames, prompt), frames
+
+    def _verdict(self, record: ClipRecord, event) -> VlmVerdict:
+        key, frames = self._key(record, event)
+        return self.client.verdict(key, lambda: self._messages(record, event, frames))
 
     def description(self, record: ClipRecord, event) -> dict[str, str]:
         """The clip description the VLM gave with its verdict (action, object_category,
-        instruction; only those it named), from the cache that keep() filled: no new request."""
-        try:
-            verdict = self._verdict(record, event)
-        except VlmError:
+        instruction; only those it named), from the cache that keep() filled: never a request
+        (an event whose verdict failed has no description)."""
+        verdict = self.client.cached(self._key(record, event)[0])
+        if verdict is None:
             return {}
-        return {k: v for k, v in verdict.model_dump(include={"action", "object_category", "instruction"}).items() if v}
+        return {k: v.strip() for k, v in verdict.model_dump(include=set(DESCRIBED)).items() if v and v.strip()}
 
     def keep(self, record: ClipRecord, event) -> str | None:
         try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from types import SimpleNamespace
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
@@ -14,7 +15,7 @@ from human2afford.dag import STAGES
 from stages.keyframes import KeyframesStage
 from stages.models import check_backends
 from stages.vlm import VlmVerdict, parse_answer, VlmError
-from tests.stages.chain import CLIPS, run_stage
+from tests.stages.chain import CLIPS, mutate, run_stage
 
 KEY = "sk-test-DO-NOT-LEAK-0123"
 YES = {"contact": True, "pre_contact_free": True, "action": "pick up", "object_category": "mug",
@@ -162,16 +163,80 @@ def test_missing_endpoint_model_or_key_is_named_before_work(server, monkeypatch)
         check_backends(dead, STAGES)
 
 
+def test_the_sidecar_describes_and_the_vlm_fills_what_it_left_empty():
+    from stages.vlm import described
+
+    vlm = {"instruction": "pick up the mug", "action": "pick up", "object_category": "mug"}
+    full = SimpleNamespace(instruction="lift the cup", action="lift", object_category="cup")
+    assert described(full, vlm) == {**vars(full), "instruction_source": "sidecar"}
+    only_object = SimpleNamespace(instruction="", action=None, object_category="cup")
+    assert described(only_object, vlm) == {"instruction": "pick up the mug", "action": "pick up",
+                                           "object_category": "cup", "instruction_source": "sidecar+vlm"}
+    bare = SimpleNamespace(instruction="", action=None, object_category=None)
+    assert described(bare, vlm) == {**vlm, "instruction_source": "vlm"}
+    assert described(bare, {}) == {"instruction": "", "action": None, "object_category": None, "instruction_source": "none"}
+
+
+def test_kept_events_carry_the_vlm_description_where_the_sidecar_has_none(chain_no_depth, server, tmp_path, monkeypatch):
+    from human2afford.config import VlmConfig
+
+    clips = chain_no_depth.input_of("keyframes")
+    bare = mutate(clips[0], instruction="", action=None, object_category=None)
+    named = mutate(clips[1], instruction="", action=None, object_category="cup")
+    monkeypatch.setenv("H2A_TEST_VLM_KEY", KEY)
+    run = lambda: run_stage(KeyframesStage, chain_no_depth.context, [bare, named, clips[2]], backend="pixels",  # noqa: E731
+                            verifier="vlm", vlm=VlmConfig(**_vlm(server, tmp_path)))
+    result = run()
+    by_clip = {o.clip_id: o for o in result.outputs}
+    assert (by_clip[bare.clip_id].instruction, by_clip[bare.clip_id].action, by_clip[bare.clip_id].object_category,
+            by_clip[bare.clip_id].instruction_source) == ("pick up the mug", "pick up", "mug", "vlm")
+    assert (by_clip[named.clip_id].instruction, by_clip[named.clip_id].object_category,
+            by_clip[named.clip_id].instruction_source) == ("pick up the mug", "cup", "sidecar+vlm")
+    third = by_clip[clips[2].clip_id]  # the synthetic sidecar's own narration stands
+    assert (third.instruction, third.object_category, third.instruction_source) == (clips[2].instruction, clips[2].object_category, "sidecar")
+    asked = len(server.requests)
+    assert [o.instruction for o in run().outputs] == [o.instruction for o in result.outputs]
+    assert len(server.requests) == asked  # the description came from the cache
+
+
+def test_without_a_verifier_the_description_is_the_sidecars(chain_no_depth):
+    clips = chain_no_depth.input_of("keyframes")
+    bare = mutate(clips[0], instruction="", action=None, object_category=None)
+    result = run_stage(KeyframesStage, chain_no_depth.context, [bare, clips[1]], backend="pixels")
+    assert sorted(o.instruction_source for o in result.outputs) == ["none", "sidecar"]
+
+
+def _without_narration(root, to):
+    """A copy of the clips whose sidecars keep hands and intrinsics but no instruction, action or object."""
+    import shutil
+
+    shutil.copytree(root, to)
+    for sidecar in to.glob("*.json"):
+        if sidecar.name.endswith(".gt.json"):
+            continue
+        data = json.loads(sidecar.read_text())
+        for k in ("instruction", "action", "object"):
+            data.pop(k, None)
+        sidecar.write_text(json.dumps(data))
+    return to
+
+
 def test_a_pipeline_run_then_a_second_run_pays_nothing_twice(chain_no_depth, server, tmp_path, monkeypatch):
     from human2afford.pipeline import run_pipeline
+    from tests.helpers import dataset_rows
 
     monkeypatch.setenv("H2A_TEST_VLM_KEY", KEY)
+    clips = _without_narration(chain_no_depth.root, tmp_path / "clips")
     sets = ["keyframes.verifier=vlm"] + [f"keyframes.vlm.{k}={json.dumps(v)}" for k, v in _vlm(server, tmp_path).items()]
-    first = run_pipeline(load_config(None, sets, executor="serial"), str(chain_no_depth.root), str(tmp_path / "a"))
+    first = run_pipeline(load_config(None, sets, executor="serial"), str(clips), str(tmp_path / "a"))
     asked = len(server.requests)
     assert asked >= CLIPS and first["stages"]["keyframes"]["out"] >= CLIPS
+    rows = dataset_rows(tmp_path / "a")
+    assert rows and {(r["instruction"], r["action"], r["object_category"], r["instruction_source"]) for r in rows} == {
+        ("pick up the mug", "pick up", "mug", "vlm")}  # the narration-less clips are described by the VLM
     # a new output directory (or a run resumed after a kill): keyframes runs again, the VLM is not asked
-    second = run_pipeline(load_config(None, sets, executor="serial"), str(chain_no_depth.root), str(tmp_path / "b"))
+    second = run_pipeline(load_config(None, sets, executor="serial"), str(clips), str(tmp_path / "b"))
     assert len(server.requests) == asked and second["samples"] == first["samples"]
+    assert [r["instruction"] for r in dataset_rows(tmp_path / "b")] == [r["instruction"] for r in rows]
     for out in (tmp_path / "a", tmp_path / "b"):
         assert not [p for p in out.rglob("*") if p.is_file() and KEY.encode() in p.read_bytes()]
