@@ -121,8 +121,21 @@ class KeyframesConfig(StageConfig):
     vlm: VlmConfig = Field(default_factory=VlmConfig, description="the vlm verifier's endpoint and limits")
 
 
+class Metric3dConfig(_Strict):
+    """Metric3D v2 (github.com/YvanYin/Metric3D) for the ``metric3d`` depth backend: its ONNX export
+    (onnxruntime), or a local clone through torch.hub with the user's checkpoint."""
+
+    onnx: str | None = Field(None, description="an ONNX export (the repo's onnx/metric3d_onnx_export.py: input 'image' (1, 3, 616, 1064) RGB 0-255, normalised inside, output 'pred_depth'); set, it runs through onnxruntime and repo_dir/checkpoint are not used")
+    repo_dir: str | None = Field(None, description="a local clone of YvanYin/Metric3D (its hubconf.py), loaded with torch.hub.load(repo_dir, model, source='local', pretrain=False)")
+    model: str = Field("metric3d_vit_small", description="the hub entry point: metric3d_vit_small, metric3d_vit_large, metric3d_vit_giant2 (v2; also metric3d_convnext_tiny/large, v1)")
+    checkpoint: str | None = Field(None, description="the entry point's weights (.pth, e.g. metric_depth_vit_small_800k.pth; its 'model_state_dict')")
+    input_hw: list[int] | None = Field(None, min_length=2, max_length=2, description="network input (height, width); unset: 616 x 1064 for the ViT models, 544 x 1216 for ConvNeXt (the model's name, or the ONNX file's)")
+    max_depth_m: float = Field(300.0, gt=0, description="depth is clamped to this, as Metric3D's example does")
+
+
 class DepthConfig(StageConfig):
     # --- model backends (stages/depth_models.py) ---
+    metric3d: Metric3dConfig = Field(default_factory=Metric3dConfig, description="metric3d backend: the ONNX export or the hub clone and checkpoint")
     model_dir: str | None = Field(None, description="depth-anything: a local transformers directory of a *metric* Depth Anything (V2) model (config.json + model.safetensors), e.g. depth-anything/Depth-Anything-V2-Metric-Indoor-Small-hf")
     input_size: int = Field(518, ge=14, description="depth-anything: the frame is resized so that its shorter side is this many pixels (a multiple of 14; the model card's 518)")
     reference_fx_over_width: float | None = Field(None, gt=0, description="depth-anything: the focal length (over the image width) of the camera the metric model was trained with; set, the depth is rescaled by the clip's fx/width over it (a wider clip lens means nearer objects); unset: the model's depth as it comes (see README)")

@@ -3,6 +3,7 @@ random weights (no weights can be downloaded), saved the way a user's local dire
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 from pathlib import Path
@@ -110,3 +111,85 @@ def mano_pickle(path: Path, seed: int = 0) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(pickle.dumps(data))
     return path
+
+
+# --- Metric3D: a stand-in network with Metric3D's interface (not its architecture or weights) ---
+METRIC3D_STANDIN = '''
+class StandInMetric3D(torch.nn.Module):
+    """A stand-in for Metric3D's network: its interface (``inference({'input': x}) -> (pred_depth,
+    confidence, output_dict)``, x (B, 3, H, W) normalised, pred_depth (B, 1, H, W) canonical-camera
+    depth), two small convolutions for a body; the weights decide what it computes."""
+
+    def __init__(self):
+        super().__init__()
+        self.body = torch.nn.Conv2d(3, 4, 3, padding=1)
+        self.head = torch.nn.Conv2d(4, 1, 1)
+
+    def inference(self, data):
+        x = data["input"]
+        depth = torch.relu(self.head(torch.relu(self.body(x)))) + 0.1
+        return depth, torch.ones_like(depth), {"prediction": depth}
+'''
+
+
+def metric3d_standin(weights: str = "random", constant: float = 2.0, seed: int = 0):
+    """The stand-in with ``weights``: ``random``; ``constant`` (depth ``constant`` everywhere);
+    ``red`` (depth 1 + max(0, the normalised red channel) at each pixel)."""
+    import torch
+
+    scope = {"torch": torch}
+    exec(METRIC3D_STANDIN, scope)  # noqa: S102 -- the class is written into the hub dir's hubconf.py as well
+    torch.manual_seed(seed)
+    model = scope["StandInMetric3D"]().eval()
+    with torch.no_grad():
+        if weights == "constant":
+            model.head.weight.zero_()
+            model.head.bias.fill_(constant - 0.1)
+        elif weights == "red":
+            model.body.weight.zero_()
+            model.body.bias.zero_()
+            model.body.weight[0, 0, 1, 1] = 1.0  # the centre tap of red: the pixel itself
+            model.head.weight.zero_()
+            model.head.weight[0, 0] = 1.0
+            model.head.bias.fill_(0.9)
+    return model
+
+
+def metric3d_onnx(path: Path, weights: str = "random", input_hw: tuple[int, int] = (616, 1064), **kw) -> Path:
+    """The stand-in exported as the repo's onnx/metric3d_onnx_export.py exports Metric3D: input
+    ``image`` (1, 3, H, W) RGB 0-255, the ImageNet normalisation inside, output ``pred_depth``
+    (1, 1, H, W), static shapes."""
+    import torch
+
+    class Export(torch.nn.Module):
+        def __init__(self, net):
+            super().__init__()
+            self.net = net
+            self.register_buffer("mean", torch.tensor([123.675, 116.28, 103.53]).view(1, 3, 1, 1))
+            self.register_buffer("std", torch.tensor([58.395, 57.12, 57.375]).view(1, 3, 1, 1))
+
+        def forward(self, image):
+            return self.net.inference({"input": (image - self.mean) / self.std})[0]
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with warnings.catch_warnings():  # the TorchScript exporter (dynamo=False: no onnxscript needed) is deprecated
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(Export(metric3d_standin(weights, **kw)), (torch.zeros(1, 3, *input_hw),), str(path),
+                          input_names=["image"], output_names=["pred_depth"], opset_version=17, dynamo=False)
+    return path
+
+
+def metric3d_hub(path: Path, weights: str = "random", dependencies: tuple[str, ...] = ("torch",), **kw) -> tuple[Path, Path]:
+    """A local hub directory (hubconf.py whose ``metric3d_vit_small`` entry returns the stand-in
+    with fresh random weights, as Metric3D's does with ``pretrain=False``) and a checkpoint
+    ``{'model_state_dict': ...}`` of the stand-in with ``weights``: (repo_dir, checkpoint)."""
+    import torch
+
+    repo = path / "Metric3D"
+    repo.mkdir(parents=True, exist_ok=True)
+    (repo / "hubconf.py").write_text(
+        f"dependencies = {list(dependencies)!r}\n\nimport torch\n{METRIC3D_STANDIN}\n\n"
+        "def metric3d_vit_small(pretrain=False, **kwargs):\n    return StandInMetric3D()\n")
+    ckpt = path / "metric_depth_vit_small_800k.pth"
+    torch.save({"model_state_dict": metric3d_standin(weights, **kw).state_dict()}, ckpt)
+    return repo, ckpt

@@ -23,7 +23,7 @@ def _cfg(model_dir, *extra):
 
 
 def _stage(chain, cfg):
-    section = cfg.depth.model_dump()
+    section = dict(cfg.depth)  # shallow: nested sections stay models (model_copy does not validate)
     stage = make_stage(DepthStage, chain.context, **section)
     stage.context.chain_key = stage_keys(cfg)["depth"]
     return stage
@@ -95,3 +95,23 @@ def test_a_gpu_pool_on_a_cluster_without_gpus_is_a_config_error(ray_session, mod
     cfg = _cfg(model_dir, "run.pools.depth.num_gpus=0.5")
     with pytest.raises(ConfigError, match=r"depth pool wants num_gpus=0.5 per actor but the Ray cluster has 0 GPU"):
         start_pools(cfg, stage_keys(cfg), STAGES)
+
+
+def test_metric3d_onnx_through_its_pool(ray_session, chain, tmp_path):
+    """The metric3d backend (ONNX stand-in network, tests/tiny_models.py) served by an actor."""
+    from tests.tiny_models import metric3d_onnx
+
+    onnx = metric3d_onnx(tmp_path / "metric3d_vit_small.onnx", "random")
+    cfg = load_config(None, ["depth.backend=metric3d", f"depth.metric3d.onnx={onnx}", "run.pools.depth.batch_size=4"])
+    events = chain.input_of("depth")
+    local = _stage(chain, cfg).process_batch(events).outputs
+    pools = start_pools(cfg, stage_keys(cfg), STAGES)
+    try:
+        result = attach(_stage(chain, cfg)).process_batch(events)
+        (stats,) = pools.stats()["depth/metric3d"]
+    finally:
+        pools.close()
+    assert len(result.outputs) == CLIPS and stats["items"] == 2 * CLIPS and stats["calls"] == 2
+    for a, b in zip(local, result.outputs):
+        assert b.depth_source == "metric3d-v2-vit-small"
+        assert np.array_equal(decode_depth(a.depth_p), decode_depth(b.depth_p))
