@@ -183,7 +183,19 @@ class PoseConfig(StageConfig):
     max_aperture_m: float = Field(0.08, gt=0, description="without depth: a pair whose fingertips stand further apart than this (beyond the fingers' thickness) is unlikely to be the one holding the object")
 
 
+class CoTrackerConfig(_Strict):
+    """CoTracker3 (github.com/facebookresearch/co-tracker) for the ``cotracker3`` track backend: a
+    local clone loaded through torch.hub with the user's checkpoint."""
+
+    repo_dir: str | None = Field(None, description="a local clone of facebookresearch/co-tracker (its hubconf.py), loaded with torch.hub.load(repo_dir, model, source='local', pretrained=False)")
+    model: str = Field("cotracker3_offline", description="the hub entry point: cotracker3_offline (tracked here in windows) or cotracker3_online (its own sliding window)")
+    checkpoint: str | None = Field(None, description="the entry point's weights: scaled_offline.pth or scaled_online.pth (huggingface.co/facebook/cotracker3)")
+    window_frames: int = Field(60, ge=2, description="offline: the model sees at most this many frames at once (CoTracker3 offline's window_len is 60); longer I_p..I_c spans are tracked in overlapping windows, each point re-queried where it was last seen")
+    window_overlap: int = Field(8, ge=1, description="offline: frames two neighbouring windows share (a point is re-queried at its last visible frame among them)")
+
+
 class TrackConfig(StageConfig):
+    cotracker: CoTrackerConfig = Field(default_factory=CoTrackerConfig, description="cotracker3 backend: the hub clone, checkpoint and windows")
     num_points: int = Field(300, ge=8)
     win_px: int = Field(21, ge=5)
     pyramid_levels: int = Field(3, ge=0)

@@ -29,7 +29,7 @@ from schemas import DepthRecord, KeyframeRecord
 from stages.base import Reject
 from stages.common import intrinsics
 from stages.depth import REGISTRY
-from stages.models import ModelBackend, missing_packages, missing_path
+from stages.models import ModelBackend, hub_missing, load_hub_model, missing_packages, missing_path
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -181,30 +181,6 @@ def unpad(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.ascontiguousarray(depth[top:top + size[0], left:left + size[1]], np.float32)
 
 
-def hub_dependencies_missing(repo_dir: str) -> list[str]:
-    """The packages a hub clone's hubconf.py lists in ``dependencies`` that are not installed
-    (torch.hub.load refuses to load without them)."""
-    import ast
-
-    tree = ast.parse((Path(repo_dir).expanduser() / "hubconf.py").read_text())
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "dependencies" for t in node.targets):
-            try:
-                return missing_packages(*ast.literal_eval(node.value))
-            except ValueError:
-                return []
-    return []
-
-
-def hub_entry_missing(repo_dir: str, entry: str) -> list[str]:
-    import ast
-
-    path = Path(repo_dir).expanduser() / "hubconf.py"
-    names = {n.name for n in ast.parse(path.read_text()).body if isinstance(n, ast.FunctionDef)}
-    return [] if entry in names else [f"{path} has no entry point {entry!r} (depth.metric3d.model; it has: "
-                                      f"{', '.join(sorted(n for n in names if not n.startswith('_'))) or 'none'})"]
-
-
 @REGISTRY.register("metric3d")
 class Metric3dDepth(ModelBackend):
     """Depth of I_p and I_c from Metric3D v2: its ONNX export through onnxruntime
@@ -222,11 +198,7 @@ class Metric3dDepth(ModelBackend):
         cfg = self.m3d
         if cfg.onnx:
             return missing_packages("onnxruntime") + missing_path(cfg.onnx, "Metric3D ONNX export", "depth.metric3d.onnx")
-        problems = missing_path(cfg.repo_dir, "Metric3D clone (github.com/YvanYin/Metric3D)", "depth.metric3d.repo_dir",
-                                "hubconf.py")
-        if not problems:
-            problems += hub_entry_missing(cfg.repo_dir, cfg.model) + hub_dependencies_missing(cfg.repo_dir)
-        return problems + missing_path(cfg.checkpoint, "Metric3D checkpoint", "depth.metric3d.checkpoint")
+        return hub_missing(cfg.repo_dir, cfg.model, "Metric3D clone (github.com/YvanYin/Metric3D)", "depth.metric3d") + missing_path(cfg.checkpoint, "Metric3D checkpoint", "depth.metric3d.checkpoint")
 
     @property
     def source(self) -> str:
@@ -265,7 +237,7 @@ class Metric3dDepth(ModelBackend):
         import torch
 
         self.torch, self.device = torch, device
-        model = torch.hub.load(str(Path(self.m3d.repo_dir).expanduser()), self.m3d.model, source="local", pretrain=False)
+        model = load_hub_model(self.m3d.repo_dir, self.m3d.model, pretrain=False)  # the weights: the user's checkpoint
         state = torch.load(str(Path(self.m3d.checkpoint).expanduser()), map_location="cpu", weights_only=False)
         state = state.get("model_state_dict", state) if isinstance(state, dict) else state
         # strict=False as hubconf.py loads it; but a checkpoint of another model matches nothing

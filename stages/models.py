@@ -15,6 +15,7 @@ with one clear line before any work starts (:func:`check_backends`).
 """
 from __future__ import annotations
 
+import ast
 import importlib.util
 from pathlib import Path
 from typing import Any, Callable, ClassVar
@@ -44,6 +45,38 @@ def missing_path(path: str | None, what: str, setting: str, *inside: str) -> lis
     if not p.exists():
         return [f"{what}: {p} does not exist ({setting})"]
     return [f"{what}: {p / name} is missing ({setting})" for name in inside if not (p / name).exists()]
+
+
+def hub_missing(repo_dir: str | None, entry: str, what: str, setting: str) -> list[str]:
+    """Why a local torch.hub clone cannot give ``entry``: no directory or hubconf.py, no such entry
+    point, or a package its ``dependencies`` list names is not installed (torch.hub.load refuses
+    to load without them). ``setting``: the config section (``track.cotracker``)."""
+    problems = missing_path(repo_dir, what, f"{setting}.repo_dir", "hubconf.py")
+    if problems:
+        return problems
+    path = Path(repo_dir).expanduser() / "hubconf.py"
+    try:
+        tree = ast.parse(path.read_text())
+    except (SyntaxError, ValueError) as e:
+        return [f"{path} does not parse ({type(e).__name__}: {e})"]
+    names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    if entry not in names:
+        listed = ", ".join(sorted(n for n in names if not n.startswith("_"))) or "none"
+        problems.append(f"{path} has no entry point {entry!r} ({setting}.model; it has: {listed})")
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "dependencies" for t in node.targets):
+            try:
+                problems += missing_packages(*ast.literal_eval(node.value))
+            except ValueError:
+                pass  # not a literal list: torch.hub will say
+    return problems
+
+
+def load_hub_model(repo_dir: str, entry: str, **kwargs):
+    """``torch.hub.load(repo_dir, entry, source="local", **kwargs)``: the clone's own code, no download."""
+    import torch
+
+    return torch.hub.load(str(Path(repo_dir).expanduser()), entry, source="local", **kwargs)
 
 
 def pick_device(wanted: str) -> str:

@@ -4,7 +4,7 @@
 with pyramidal Lucas-Kanade and a forward-backward check. Points that fail the check, or that the
 hand covers in the new frame, follow a motion model instead: the object's motion since I_p
 (identity, a translation, a similarity or a homography, whichever the points still seen support).
-(CoTracker / SpaTracker register here as further backends.)
+(``cotracker3``, a model backend, is in stages/track_models.py.)
 """
 from __future__ import annotations
 
@@ -183,3 +183,6 @@ class TrackStage(Stage):
     input_model = PoseRecord
     output_model = TrackRecord
     registry = REGISTRY
+
+# model backends (after the offline one: ``auto`` never reaches them; name them in the config)
+from stages import track_models  # noqa: E402,F401

@@ -193,3 +193,98 @@ def metric3d_hub(path: Path, weights: str = "random", dependencies: tuple[str, .
     ckpt = path / "metric_depth_vit_small_800k.pth"
     torch.save({"model_state_dict": metric3d_standin(weights, **kw).state_dict()}, ckpt)
     return repo, ckpt
+
+
+# --- CoTracker3: a stand-in predictor with CoTracker's interface (not its architecture or weights) -
+COTRACKER_STANDIN = '''
+class StandInCoTrackerNet(torch.nn.Module):
+    """The stand-in's weights (what a checkpoint holds): a velocity (2,) pixels per frame, and a
+    1x1 convolution giving each pixel's visibility logit from its colour (0-1)."""
+
+    def __init__(self):
+        super().__init__()
+        self.velocity = torch.nn.Parameter(torch.randn(2))
+        self.vis = torch.nn.Conv2d(3, 1, 1)
+
+    def forward(self, video, queries):
+        """video (B, T, 3, H, W) 0-255, queries (B, N, 3) (t, x, y) -> tracks (B, T, N, 2): each
+        point moves by ``velocity`` per frame from its query frame; visibility (B, T, N) in 0-1:
+        the sigmoid of the logit of the pixel under the point."""
+        b, t, _, h, w = video.shape
+        frames = torch.arange(t, device=video.device, dtype=torch.float32).view(1, t, 1, 1)
+        tracks = queries[:, None, :, 1:] + (frames - queries[:, None, :, :1]) * self.velocity
+        logits = self.vis(video.flatten(0, 1) / 255.0).view(b, t, h * w)
+        u = tracks[..., 0].round().long().clamp(0, w - 1)
+        v = tracks[..., 1].round().long().clamp(0, h - 1)
+        return tracks, torch.sigmoid(torch.gather(logits, 2, v * w + u))
+
+
+class StandInCoTrackerPredictor(torch.nn.Module):
+    """CoTracker's predictor interface. Offline: ``forward(video, queries=q) -> (tracks,
+    visibility > 0.9)``. Online (``online=True``, ``step`` = 8): ``forward(video_chunk,
+    is_first_step=True, queries=q)`` first, then chunks of 2 x step frames every step frames, each
+    answer covering every frame seen so far (visibility > 0.6). ``max_frames`` records the most
+    frames one call handed the network."""
+
+    def __init__(self, online=False):
+        super().__init__()
+        self.model = StandInCoTrackerNet()
+        self.online = online
+        self.step = 8
+        self.max_frames = 0
+
+    def forward(self, video=None, queries=None, video_chunk=None, is_first_step=False, **kwargs):
+        if not self.online:
+            self.max_frames = max(self.max_frames, video.shape[1])
+            tracks, vis = self.model(video, queries)
+            return tracks, vis > 0.9
+        if is_first_step:
+            self.queries, self.frames = queries, {}
+            self.calls = 0
+            return None, None
+        start = self.calls * self.step
+        self.calls += 1
+        for i in range(video_chunk.shape[1]):
+            self.frames[start + i] = video_chunk[:, i]
+        self.max_frames = max(self.max_frames, video_chunk.shape[1])
+        seen = torch.stack([self.frames[f] for f in range(len(self.frames))], dim=1)
+        tracks, vis = self.model(seen, self.queries)
+        return tracks, vis > 0.6
+'''
+
+
+COTRACKER_VIS_BIAS = 6.0
+
+
+def cotracker_standin(weights: str = "random", velocity=(1.0, 0.5), seed: int = 0, online: bool = False):
+    """The stand-in predictor with ``weights``: ``random``, or ``moving`` (every point moves by
+    ``velocity`` per frame; visible where the pixel under it is brighter than (COTRACKER_VIS_BIAS + ln 9) / 20 on average)."""
+    import torch
+
+    scope = {"torch": torch}
+    exec(COTRACKER_STANDIN, scope)  # noqa: S102 -- the classes are written into the hub dir's hubconf.py as well
+    torch.manual_seed(seed)
+    predictor = scope["StandInCoTrackerPredictor"](online=online).eval()
+    if weights == "moving":
+        with torch.no_grad():
+            predictor.model.velocity.copy_(torch.tensor(velocity))
+            predictor.model.vis.weight.fill_(20.0 / 3)
+            predictor.model.vis.bias.fill_(-COTRACKER_VIS_BIAS)  # sigmoid > 0.9 where the mean colour > (bias + ln 9) / 20
+    return predictor
+
+
+def cotracker_hub(path: Path, weights: str = "random", online: bool = False, **kw) -> tuple[Path, Path]:
+    """A local hub directory (hubconf.py with ``cotracker3_offline`` and ``cotracker3_online``
+    entries returning the stand-in predictor with fresh random weights, as CoTracker's do with
+    ``pretrained=False``) and a checkpoint of the stand-in's ``.model`` with ``weights``."""
+    import torch
+
+    repo = path / "co-tracker"
+    repo.mkdir(parents=True, exist_ok=True)
+    (repo / "hubconf.py").write_text(
+        f"import torch\n{COTRACKER_STANDIN}\n\n"
+        "def cotracker3_offline(*, pretrained=True, **kwargs):\n    return StandInCoTrackerPredictor(online=False)\n\n\n"
+        "def cotracker3_online(*, pretrained=True, **kwargs):\n    return StandInCoTrackerPredictor(online=True)\n")
+    ckpt = path / ("scaled_online.pth" if online else "scaled_offline.pth")
+    torch.save(cotracker_standin(weights, online=online, **kw).model.state_dict(), ckpt)
+    return repo, ckpt

@@ -115,3 +115,31 @@ def test_metric3d_onnx_through_its_pool(ray_session, chain, tmp_path):
     for a, b in zip(local, result.outputs):
         assert b.depth_source == "metric3d-v2-vit-small"
         assert np.array_equal(decode_depth(a.depth_p), decode_depth(b.depth_p))
+
+
+def test_cotracker3_through_its_pool(ray_session, chain, tmp_path):
+    """The cotracker3 backend (a stand-in predictor on a test-made hub clone, tests/tiny_models.py)
+    served by an actor: one batch for the clips, the records those of the in-process run."""
+    from stages.track import TrackStage
+    from tests.tiny_models import cotracker_hub
+
+    repo, ckpt = cotracker_hub(tmp_path, "random")
+    cfg = load_config(None, ["track.backend=cotracker3", f"track.cotracker.repo_dir={repo}",
+                             f"track.cotracker.checkpoint={ckpt}", "run.pools.track.batch_size=8"])
+
+    def stage():
+        s = make_stage(TrackStage, chain.context, **dict(cfg.track))
+        s.context.chain_key = stage_keys(cfg)["track"]
+        return s
+
+    records = chain.input_of("track")
+    local = stage().process_batch(records).outputs
+    pools = start_pools(cfg, stage_keys(cfg), STAGES)
+    try:
+        result = attach(stage()).process_batch(records)
+        (stats,) = pools.stats()["track/cotracker3"]
+    finally:
+        pools.close()
+    assert stats["calls"] == 1 and stats["items"] == CLIPS
+    assert [o.track_points_c for o in result.outputs] == [o.track_points_c for o in local]
+    assert [o.track_occluded for o in result.outputs] == [o.track_occluded for o in local]
