@@ -13,7 +13,8 @@ from stages.models import ModelBackend
 
 def backend_rows(cfg: PipelineConfig) -> list[dict]:
     """One row per (stage, backend): stage, backend, kind (offline | model | verifier), selected
-    (the config names it, or ``auto`` may pick it), usable, missing (list of lines)."""
+    (the config names it, or ``auto`` may pick it), usable, missing (list of lines), needs (what the
+    user supplies for a model backend or verifier, and where it comes from; "" for the offline ones)."""
     from stages.keyframes import VERIFIERS
 
     context = StageContext(Storage(StorageOptions()), "")
@@ -26,11 +27,12 @@ def backend_rows(cfg: PipelineConfig) -> list[dict]:
             missing = cls(section, context).requirements() if model else []
             rows.append({"stage": stage.name, "backend": name, "kind": "model" if model else "offline",
                          "selected": section.backend == name or (section.backend == "auto" and not model),
-                         "usable": not missing, "missing": missing})
+                         "usable": not missing, "missing": missing, "needs": cls.needs if model else ""})
     for name, cls in VERIFIERS.items():
         missing = cls.requirements(cfg.keyframes) if hasattr(cls, "requirements") else []
         rows.append({"stage": "keyframes.verifier", "backend": name, "kind": "offline" if name == "none" else "verifier",
-                     "selected": cfg.keyframes.verifier == name, "usable": not missing, "missing": missing})
+                     "selected": cfg.keyframes.verifier == name, "usable": not missing, "missing": missing,
+                     "needs": getattr(cls, "needs", "")})
     return rows
 
 
@@ -41,6 +43,10 @@ def format_rows(rows: list[dict]) -> str:
         lines.append(f"{r['stage']:<19} {r['backend'] + mark:<15} {r['kind']:<8} {'yes' if r['usable'] else 'no':<6}  "
                      + ("; ".join(r["missing"]) or "-"))
     lines.append("* selected by this config (auto: the offline backends, in order)")
+    needs = [r for r in rows if r["needs"] and not r["usable"]]
+    if needs:
+        lines += ["", "what the unusable model backends need:"]
+        lines += [f"  {r['stage']}/{r['backend']}: {r['needs']}" for r in needs]
     return "\n".join(lines)
 
 

@@ -67,6 +67,8 @@ class DepthAnythingDepth(ModelBackend):
     """Depth of I_p and I_c from a metric Depth Anything model: two model inputs per record."""
 
     config: DepthConfig
+    needs = ("a metric Depth Anything V2 transformers directory (e.g. depth-anything/Depth-Anything-V2-Metric-"
+             "Indoor-Small-hf from the Hugging Face hub) in depth.model_dir")
 
     def requirements(self) -> list[str]:
         problems = missing_packages("transformers") + weights_missing(
@@ -189,6 +191,10 @@ class Metric3dDepth(ModelBackend):
     network input (:class:`CanonicalLayout`), so every item of a batch has one shape."""
 
     config: DepthConfig
+    needs = ("Metric3D v2: its ONNX export in depth.metric3d.onnx (onnx/metric3d_onnx_export.py of "
+             "github.com/YvanYin/Metric3D; pip install onnxruntime, or onnxruntime-gpu), or a clone of that repo in "
+             "depth.metric3d.repo_dir with metric_depth_vit_{small,large,giant2}_800k.pth (huggingface.co/JUGGHM/"
+             "Metric3D) in depth.metric3d.checkpoint (the clone's hubconf needs torchvision and mmengine)")
 
     @property
     def m3d(self) -> Metric3dConfig:
@@ -196,6 +202,9 @@ class Metric3dDepth(ModelBackend):
 
     def requirements(self) -> list[str]:
         cfg = self.m3d
+        if not cfg.onnx and not cfg.repo_dir:
+            return ["Metric3D: set depth.metric3d.onnx (its ONNX export) or depth.metric3d.repo_dir and "
+                    "depth.metric3d.checkpoint (a clone of github.com/YvanYin/Metric3D and its .pth)"]
         if cfg.onnx:
             return missing_packages("onnxruntime") + missing_path(cfg.onnx, "Metric3D ONNX export", "depth.metric3d.onnx")
         return hub_missing(cfg.repo_dir, cfg.model, "Metric3D clone (github.com/YvanYin/Metric3D)", "depth.metric3d") + missing_path(cfg.checkpoint, "Metric3D checkpoint", "depth.metric3d.checkpoint")

@@ -39,6 +39,9 @@ def camera_translation(cam: np.ndarray, box_center: np.ndarray, box_size: float,
 @REGISTRY.register("hamer")
 class HamerHand(ModelBackend):
     config: HandConfig
+    needs = ("HaMeR installed from github.com/geopavlakos/hamer with its checkpoint (_DATA/hamer_ckpts/"
+             "checkpoints/hamer.ckpt, from its fetch_demo_data.sh) in hand.hamer_checkpoint, and MANO_RIGHT.pkl "
+             "(mano.is.tue.mpg.de, registration) in hand.mano_dir")
 
     def requirements(self) -> list[str]:
         return (missing_packages("hamer", "chumpy")  # chumpy: real MANO pickles hold chumpy arrays

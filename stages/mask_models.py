@@ -98,6 +98,8 @@ def hand_box(hand: Hand) -> np.ndarray:
 @REGISTRY.register("grounded-sam2")
 class GroundedSam2Mask(ModelBackend):
     config: MaskConfig
+    needs = ("transformers directories of GroundingDINO (e.g. IDEA-Research/grounding-dino-tiny) in "
+             "mask.grounding_dino_dir and SAM2 (e.g. facebook/sam2.1-hiera-tiny) in mask.sam2_dir")
 
     def requirements(self) -> list[str]:
         return (missing_packages("transformers")

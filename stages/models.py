@@ -92,6 +92,8 @@ class ModelBackend(Backend):
     """A backend whose model can be served by an actor pool (``pooled``)."""
 
     pooled: ClassVar[bool] = True
+    # what the user supplies (weights, clone, where to get them, the settings); `h2a backends` shows it
+    needs: ClassVar[str] = ""
 
     def __init__(self, config, context):
         super().__init__(config, context)

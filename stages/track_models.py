@@ -73,6 +73,9 @@ class CoTracker3Track(ModelBackend):
     and points), items of one shape run as one batch."""
 
     config: TrackConfig
+    needs = ("a clone of github.com/facebookresearch/co-tracker in track.cotracker.repo_dir and scaled_offline.pth "
+             "(or scaled_online.pth with track.cotracker.model=cotracker3_online) from huggingface.co/facebook/"
+             "cotracker3 in track.cotracker.checkpoint")
 
     @property
     def co(self) -> CoTrackerConfig:

@@ -183,6 +183,9 @@ def parse_answer(payload: bytes) -> VlmVerdict:
 class VlmVerifier:
     """keep(record, event): the VLM's verdict on the event's I_p and I_c (None: keep)."""
 
+    needs = ("an OpenAI-compatible chat-completions endpoint with images (Gemini's, or vLLM / SGLang / Ollama "
+             "serving e.g. Qwen2.5-VL) in keyframes.vlm.endpoint and .model; the API key's variable in .api_key_env")
+
     def __init__(self, config: KeyframesConfig):
         self.config = config
         self.client = VlmClient(config.vlm)

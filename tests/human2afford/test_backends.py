@@ -22,6 +22,24 @@ def test_every_backend_is_listed_with_what_it_lacks(capsys, tmp_path):
     assert rows[("depth", "depth-anything")]["missing"] == ["Depth Anything weights: set depth.model_dir"]
     assert "HaMeR checkpoint: set hand.hamer_checkpoint" in rows[("hand", "hamer")]["missing"]
     assert rows[("keyframes.verifier", "vlm")]["usable"] is False
+    assert rows[("depth", "metric3d")]["missing"] == [
+        "Metric3D: set depth.metric3d.onnx (its ONNX export) or depth.metric3d.repo_dir and depth.metric3d.checkpoint "
+        "(a clone of github.com/YvanYin/Metric3D and its .pth)"]
+    assert "set track.cotracker.checkpoint" in "; ".join(rows[("track", "cotracker3")]["missing"])
+    for key in (("depth", "metric3d"), ("track", "cotracker3"), ("hand", "hamer"), ("keyframes.verifier", "vlm")):
+        assert rows[key]["needs"]  # what to supply and where it comes from
+    assert rows[("track", "lk")]["needs"] == ""
+
+
+def test_new_model_backends_become_usable_when_configured(capsys, tmp_path):
+    from tests.tiny_models import cotracker_hub, metric3d_onnx
+
+    onnx = metric3d_onnx(tmp_path / "metric3d_vit_small.onnx")
+    repo, ckpt = cotracker_hub(tmp_path / "co")
+    rows = _rows(capsys, "depth.backend=metric3d", f"depth.metric3d.onnx={onnx}", "track.backend=cotracker3",
+                 f"track.cotracker.repo_dir={repo}", f"track.cotracker.checkpoint={ckpt}")
+    for key in (("depth", "metric3d"), ("track", "cotracker3")):
+        assert rows[key]["usable"] and rows[key]["selected"] and rows[key]["missing"] == []
 
 
 def test_a_configured_model_directory_makes_its_backend_usable(capsys, tmp_path):
@@ -35,6 +53,7 @@ def test_the_table(capsys):
     assert main(["backends"]) == 0
     out = capsys.readouterr().out
     assert "grounded-sam2" in out and "set mask.sam2_dir" in out and out.splitlines()[0].split()[:4] == ["stage", "backend", "kind", "usable"]
+    assert "track/cotracker3: a clone of github.com/facebookresearch/co-tracker" in out  # what it needs
 
 
 def test_h2a_run_stops_before_any_work_naming_what_is_missing(capsys, tmp_path):
