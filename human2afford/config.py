@@ -174,6 +174,7 @@ class HandConfig(StageConfig):
     model: HandPoseConfig = Field(default_factory=HandPoseConfig, description="hand estimator run on I_c when keyframes left no estimated hand there")
     hamer_checkpoint: str | None = Field(None, description="hamer: the user-installed HaMeR's checkpoint (_DATA/hamer_ckpts/checkpoints/hamer.ckpt)")
     mano_dir: str | None = Field(None, description="hamer: the directory holding the user's MANO_RIGHT.pkl (from mano.is.tue.mpg.de)")
+    wilor_dir: str | None = Field(None, description="wilor: a clone of github.com/rolpotamias/WiLoR with pretrained_models/wilor_final.ckpt, pretrained_models/model_config.yaml and mano_data/MANO_RIGHT.pkl")
     hamer_box_scale: float = Field(2.0, gt=0, description="hamer: the hand crop is this many times the joints' box (HaMeR's demo rescale_factor)")
 
 

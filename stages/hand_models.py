@@ -9,7 +9,9 @@ hand estimator's); the camera is brought into the clip's camera with the clip's 
 regions) and the palm normal, which the ``pose`` stage uses as it uses joints. A left hand is
 HaMeR's mirrored right hand, mirrored back.
 
-Tested here: the requirements (HaMeR is not installable without its own checkpoint download) and
+``wilor``: WiLoR, HaMeR's interface with its own weights (:class:`WilorHand`).
+
+Tested here: the requirements (HaMeR and WiLoR are not installable without their own downloads) and
 the MANO mesh (tests/human2afford/test_mano.py); the HaMeR call itself only where it is installed.
 """
 from __future__ import annotations
@@ -59,12 +61,19 @@ class HamerHand(ModelBackend):
     def setup(self) -> None:
         self._mano = None
 
-    def prepare(self, record: MaskRecord) -> list[dict]:
-        from hamer.datasets.vitdet_dataset import ViTDetDataset
+    def _mano_pickle(self) -> Path:
+        return Path(self.config.mano_dir).expanduser() / "MANO_RIGHT.pkl"
 
+    def _crop_dataset(self):
+        """The ViTDetDataset class that crops the hand as the model was trained."""
+        from hamer.datasets.vitdet_dataset import ViTDetDataset
+        return ViTDetDataset
+
+    def prepare(self, record: MaskRecord) -> list[dict]:
+        ViTDetDataset = self._crop_dataset()
         hand = hands_by_frame(record, record.hand_side).get(record.contact_frame)
         if hand is None:
-            raise Reject(f"hamer: no {record.hand_side} hand box at the contact frame {record.contact_frame}")
+            raise Reject(f"{self.name}: no {record.hand_side} hand box at the contact frame {record.contact_frame}")
         box = np.concatenate([hand.joints_uv.min(axis=0), hand.joints_uv.max(axis=0)])[None]
         bgr = np.ascontiguousarray(decode_rgb(record.rgb_c)[..., ::-1])
         dataset = ViTDetDataset(self._model_cfg(), bgr, box, np.array([record.hand_side == "right"], float),
@@ -94,7 +103,7 @@ class HamerHand(ModelBackend):
 
         (o,) = outputs
         if self._mano is None:
-            self._mano = ManoHand(Path(self.config.mano_dir) / "MANO_RIGHT.pkl", "right")
+            self._mano = ManoHand(self._mano_pickle(), "right")
         k = intrinsics(record)
         cam = np.asarray(o["cam"], np.float64).copy()
         mirrored = record.hand_side == "left"
@@ -109,3 +118,71 @@ class HamerHand(ModelBackend):
         hand = Hand(record.contact_frame, record.hand_side, joints, project(joints, *k.as_tuple()))
         out = hand_record(record, hand, None, self.name)
         return [out.model_copy(update={"palm_normal_cam_c": normal.tolist()})]
+
+
+# the packages WiLoR's model code imports (its requirements.txt; ultralytics only for its demo's detector)
+WILOR_PACKAGES = ("pytorch_lightning", "timm", "yacs", "skimage", "pyrender", "smplx", "chumpy")
+WILOR_FILES = ("wilor/models/__init__.py", "pretrained_models/model_config.yaml", "pretrained_models/wilor_final.ckpt",
+               "mano_data/MANO_RIGHT.pkl")
+
+
+@REGISTRY.register("wilor")
+class WilorHand(HamerHand):
+    """WiLoR (github.com/rolpotamias/WiLoR), HaMeR's interface with its own weights: the same crop
+    (its ViTDetDataset), the same outputs (``pred_mano_params`` as rotation matrices and the
+    weak-perspective ``pred_cam``), so everything after the model is HaMeR's. WiLoR is a clone,
+    not a package: ``hand.wilor_dir`` goes on ``sys.path``; its loader reads ``./mano_data/``
+    relative to the working directory, so the model is loaded from inside the clone. The hand box
+    comes from the record's joints (WiLoR's YOLO detector is not needed)."""
+
+    needs = ("a clone of github.com/rolpotamias/WiLoR with its requirements installed, "
+             "pretrained_models/wilor_final.ckpt (huggingface.co/spaces/rolpotamias/WiLoR) and mano_data/MANO_RIGHT.pkl "
+             "in it, in hand.wilor_dir; MANO_RIGHT.pkl also in hand.mano_dir (defaults to the clone's mano_data)")
+
+    def requirements(self) -> list[str]:
+        return (missing_packages(*WILOR_PACKAGES)
+                + missing_path(self.config.wilor_dir, "WiLoR clone", "hand.wilor_dir", *WILOR_FILES)
+                + (missing_path(self.config.mano_dir, "MANO model", "hand.mano_dir", "MANO_RIGHT.pkl")
+                   if self.config.mano_dir else []))
+
+    @property
+    def clone(self) -> Path:
+        return Path(self.config.wilor_dir).expanduser().resolve()
+
+    def _on_path(self) -> None:
+        import sys
+
+        if str(self.clone) not in sys.path:
+            sys.path.insert(0, str(self.clone))
+
+    def load(self, device: str) -> None:
+        import os
+
+        import torch
+
+        self._on_path()
+        from wilor.models import load_wilor
+
+        self.torch, self.device = torch, device
+        here = os.getcwd()
+        os.chdir(self.clone)  # load_wilor points MANO at ./mano_data/
+        try:
+            self.model, self.model_cfg = load_wilor(str(self.clone / WILOR_FILES[2]), str(self.clone / WILOR_FILES[1]))
+        finally:
+            os.chdir(here)
+        self.model = self.model.to(device).eval()
+
+    def _model_cfg(self):
+        if not hasattr(self, "model_cfg"):
+            self._on_path()
+            from wilor.configs import get_config
+            self.model_cfg = get_config(str(self.clone / WILOR_FILES[1]), update_cachedir=True)
+        return self.model_cfg
+
+    def _crop_dataset(self):
+        self._on_path()
+        from wilor.datasets.vitdet_dataset import ViTDetDataset
+        return ViTDetDataset
+
+    def _mano_pickle(self) -> Path:
+        return super()._mano_pickle() if self.config.mano_dir else self.clone / WILOR_FILES[3]

@@ -28,7 +28,9 @@ Infer = Callable[[list[Any]], list[Any]]
 
 
 # how to install what is not on PyPI under its import name
-INSTALL_HINTS = {"hamer": "clone github.com/geopavlakos/hamer and pip install -e it"}
+INSTALL_HINTS = {"hamer": "clone github.com/geopavlakos/hamer and pip install -e it",
+                 "skimage": "pip install scikit-image", "pytorch_lightning": "pip install pytorch-lightning",
+                 "onnxruntime": "pip install onnxruntime (or onnxruntime-gpu)"}
 
 
 def missing_packages(*names: str) -> list[str]:

@@ -22,6 +22,21 @@ def test_hamer_names_what_is_missing(tmp_path):
     assert f"MANO model: {tmp_path / 'MANO_RIGHT.pkl'} is missing (hand.mano_dir)" in msg
 
 
+def test_wilor_names_what_is_missing(tmp_path):
+    (tmp_path / "wilor" / "models").mkdir(parents=True)
+    (tmp_path / "wilor" / "models" / "__init__.py").write_text("")
+    cfg = load_config(None, ["hand.backend=wilor", f"hand.wilor_dir={tmp_path}"])
+    with pytest.raises(ConfigError) as e:
+        check_backends(cfg, STAGES)
+    msg = str(e.value)
+    assert "python package 'pytorch_lightning' is not installed (pip install pytorch-lightning)" in msg
+    assert f"WiLoR clone: {tmp_path / 'pretrained_models' / 'wilor_final.ckpt'} is missing (hand.wilor_dir)" in msg
+    assert f"{tmp_path / 'mano_data' / 'MANO_RIGHT.pkl'} is missing" in msg
+    assert "wilor/models/__init__.py" not in msg  # what is there is not reported
+    with pytest.raises(ConfigError, match="WiLoR clone: set hand.wilor_dir"):
+        check_backends(load_config(None, ["hand.backend=wilor"]), STAGES)
+
+
 def test_crop_camera_to_clip_camera_recovers_the_hand():
     fx, cx, cy, box = 600.0, 320.0, 240.0, 120.0
     hand = np.array([0.08, -0.05, 0.6])
@@ -40,6 +55,16 @@ def test_pose_uses_the_meshs_palm_normal(chain):
     out = run_stage(PoseStage, chain.context, [mutate(rec, palm_normal_cam_c=tilted.tolist())]).outputs[0]
     assert np.allclose(out.palm_normal_cam, tilted, atol=1e-6)
     assert not np.allclose(out.quat_wxyz, plain.quat_wxyz, atol=1e-3)
+
+
+@pytest.mark.gpu
+def test_real_wilor(chain):
+    clone = real_weights("H2A_WILOR_DIR", "WiLoR (a clone with pretrained_models/ and mano_data/)")
+    from stages.hand import HandStage
+
+    result = run_stage(HandStage, chain.context, chain.input_of("hand"), backend="wilor", wilor_dir=str(clone))
+    assert result.outputs and all(o.palm_normal_cam_c for o in result.outputs)
+    assert {o.hand_source for o in result.outputs} == {"wilor"}
 
 
 @pytest.mark.gpu
