@@ -192,7 +192,9 @@ def test_metric3d_requirements_name_what_is_missing(tmp_path, m3d_dir):
             check_backends(load_config(None, ["depth.backend=metric3d", *sets]), STAGES)
         return str(e.value)
 
-    assert "set depth.metric3d.repo_dir" in problems() and "set depth.metric3d.checkpoint" in problems()
+    assert "Metric3D: set depth.metric3d.onnx (its ONNX export) or depth.metric3d.repo_dir and depth.metric3d.checkpoint" in problems()
+    assert "Metric3D checkpoint: set depth.metric3d.checkpoint" in problems(f"depth.metric3d.repo_dir={tmp_path}")
+    assert f"{tmp_path / 'hubconf.py'} is missing (depth.metric3d.repo_dir)" in problems(f"depth.metric3d.repo_dir={tmp_path}")
     assert f"{tmp_path / 'x.onnx'} does not exist (depth.metric3d.onnx)" in problems(f"depth.metric3d.onnx={tmp_path / 'x.onnx'}")
     repo, ckpt = metric3d_hub(tmp_path / "deps", dependencies=("torch", "no_such_package_h2a"))
     hub = [f"depth.metric3d.repo_dir={repo}", f"depth.metric3d.checkpoint={ckpt}"]
