@@ -125,8 +125,21 @@ class KeyframesConfig(StageConfig):
     vlm: VlmConfig = Field(default_factory=VlmConfig, description="the vlm verifier's endpoint and limits")
 
 
+class Metric3dConfig(_Strict):
+    """Metric3D v2 (github.com/YvanYin/Metric3D) for the ``metric3d`` depth backend: its ONNX export
+    (onnxruntime), or a local clone through torch.hub with the user's checkpoint."""
+
+    onnx: str | None = Field(None, description="an ONNX export (the repo's onnx/metric3d_onnx_export.py: input 'image' (1, 3, 616, 1064) RGB 0-255, normalised inside, output 'pred_depth'); set, it runs through onnxruntime and repo_dir/checkpoint are not used")
+    repo_dir: str | None = Field(None, description="a local clone of YvanYin/Metric3D (its hubconf.py), loaded with torch.hub.load(repo_dir, model, source='local', pretrain=False)")
+    model: str = Field("metric3d_vit_small", description="the hub entry point: metric3d_vit_small, metric3d_vit_large, metric3d_vit_giant2 (v2; also metric3d_convnext_tiny/large, v1)")
+    checkpoint: str | None = Field(None, description="the entry point's weights (.pth, e.g. metric_depth_vit_small_800k.pth; its 'model_state_dict')")
+    input_hw: list[int] | None = Field(None, min_length=2, max_length=2, description="network input (height, width); unset: 616 x 1064 for the ViT models, 544 x 1216 for ConvNeXt (the model's name, or the ONNX file's)")
+    max_depth_m: float = Field(300.0, gt=0, description="depth is clamped to this, as Metric3D's example does")
+
+
 class DepthConfig(StageConfig):
     # --- model backends (stages/depth_models.py) ---
+    metric3d: Metric3dConfig = Field(default_factory=Metric3dConfig, description="metric3d backend: the ONNX export or the hub clone and checkpoint")
     model_dir: str | None = Field(None, description="depth-anything: a local transformers directory of a *metric* Depth Anything (V2) model (config.json + model.safetensors), e.g. depth-anything/Depth-Anything-V2-Metric-Indoor-Small-hf")
     input_size: int = Field(518, ge=14, description="depth-anything: the frame is resized so that its shorter side is this many pixels (a multiple of 14; the model card's 518)")
     reference_fx_over_width: float | None = Field(None, gt=0, description="depth-anything: the focal length (over the image width) of the camera the metric model was trained with; set, the depth is rescaled by the clip's fx/width over it (a wider clip lens means nearer objects); unset: the model's depth as it comes (see README)")
@@ -165,6 +178,7 @@ class HandConfig(StageConfig):
     model: HandPoseConfig = Field(default_factory=HandPoseConfig, description="hand estimator run on I_c when keyframes left no estimated hand there")
     hamer_checkpoint: str | None = Field(None, description="hamer: the user-installed HaMeR's checkpoint (_DATA/hamer_ckpts/checkpoints/hamer.ckpt)")
     mano_dir: str | None = Field(None, description="hamer: the directory holding the user's MANO_RIGHT.pkl (from mano.is.tue.mpg.de)")
+    wilor_dir: str | None = Field(None, description="wilor: a clone of github.com/rolpotamias/WiLoR with pretrained_models/wilor_final.ckpt, pretrained_models/model_config.yaml and mano_data/MANO_RIGHT.pkl")
     hamer_box_scale: float = Field(2.0, gt=0, description="hamer: the hand crop is this many times the joints' box (HaMeR's demo rescale_factor)")
 
 
@@ -174,7 +188,19 @@ class PoseConfig(StageConfig):
     max_aperture_m: float = Field(0.08, gt=0, description="without depth: a pair whose fingertips stand further apart than this (beyond the fingers' thickness) is unlikely to be the one holding the object")
 
 
+class CoTrackerConfig(_Strict):
+    """CoTracker3 (github.com/facebookresearch/co-tracker) for the ``cotracker3`` track backend: a
+    local clone loaded through torch.hub with the user's checkpoint."""
+
+    repo_dir: str | None = Field(None, description="a local clone of facebookresearch/co-tracker (its hubconf.py), loaded with torch.hub.load(repo_dir, model, source='local', pretrained=False)")
+    model: str = Field("cotracker3_offline", description="the hub entry point: cotracker3_offline (tracked here in windows) or cotracker3_online (its own sliding window)")
+    checkpoint: str | None = Field(None, description="the entry point's weights: scaled_offline.pth or scaled_online.pth (huggingface.co/facebook/cotracker3)")
+    window_frames: int = Field(60, ge=2, description="offline: the model sees at most this many frames at once (CoTracker3 offline's window_len is 60); longer I_p..I_c spans are tracked in overlapping windows, each point re-queried where it was last seen")
+    window_overlap: int = Field(8, ge=1, description="offline: frames two neighbouring windows share (a point is re-queried at its last visible frame among them)")
+
+
 class TrackConfig(StageConfig):
+    cotracker: CoTrackerConfig = Field(default_factory=CoTrackerConfig, description="cotracker3 backend: the hub clone, checkpoint and windows")
     num_points: int = Field(300, ge=8)
     win_px: int = Field(21, ge=5)
     pyramid_levels: int = Field(3, ge=0)
