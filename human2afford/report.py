@@ -9,7 +9,7 @@ from manifests import ShardEntry
 
 
 def _concat(storage: Storage, uris: list[str], columns: list[str]) -> pa.Table:
-    tables = [storage.read_table(u).select(columns) for u in uris]
+    tables = [storage.read_table(u, columns) for u in uris]
     tables = [t for t in tables if t.num_rows]
     return pa.concat_tables(tables) if tables else pa.table({c: pa.array([], pa.string()) for c in columns})
 
@@ -26,9 +26,11 @@ def stage_funnel(entries: list[ShardEntry], stages: tuple[str, ...] = tuple(s.na
 
 
 def build_report(plan: Plan, entries: list[ShardEntry], storage: Storage, wall_seconds: float) -> dict:
-    final = [e for e in entries if e.stage == plan.final_stage]
+    # the markers count each job's rows: files of jobs with none are not opened (a rerun of a
+    # finished run builds its report from a few column reads, not from every shard)
+    final = [e for e in entries if e.stage == plan.final_stage and e.records_out]
     samples = _concat(storage, [e.data_uri for e in final], ["clip_uri"])
-    rejects = _concat(storage, [e.rejects_uri for e in entries], ["clip_uri", "stage", "reason"])
+    rejects = _concat(storage, [e.rejects_uri for e in entries if e.rejected], ["clip_uri", "stage", "reason"])
     return {
         "clips_total": len(plan.clip_refs),
         "clips_with_samples": len(set(samples.column("clip_uri").to_pylist())),

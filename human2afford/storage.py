@@ -109,9 +109,10 @@ class Storage:
         pq.write_table(table, sink, compression=compression, use_dictionary=dictionary)
         self.write_bytes(uri, sink.getvalue().to_pybytes())
 
-    def read_table(self, uri: str) -> pa.Table:
+    def read_table(self, uri: str, columns: list[str] | None = None) -> pa.Table:
+        """A Parquet file (only ``columns`` where given: the others are never read)."""
         fs, path = self.fs(uri)
-        return pq.read_table(path, filesystem=fs)
+        return pq.read_table(path, filesystem=fs, columns=columns)
 
     def delete(self, uri: str) -> None:
         fs, path = self.fs(uri)
