@@ -165,14 +165,16 @@ def _cli_run(videos: Path, out, *extra: str) -> dict:
 
 
 def _rss_runs(work: Path, opts: BenchOptions, log) -> dict:
-    """Peak RSS of a fresh serial process on one short and one long clip (same seed and size),
-    over the stages that got records in both runs (a long synth clip may be rejected early: its
-    approach is stretched, so the hand hides the contact region for the last 2 s)."""
+    """Peak RSS of a fresh serial process on one short clip and on the same clip made long by
+    holding its first frame (``hold_start``), over the stages that got records in both runs."""
     markers = {}
     for name, frames in (("short", opts.short_frames), ("long", opts.long_frames)):
         clips = work / f"rss_{name}"
-        if not clips.exists():
+        if not clips.exists() and name == "short":
             _synth(clips, 1, opts.seed, opts.size, frames, log)
+        elif not clips.exists():
+            log(f"holding the short clip's first frame for {frames - opts.short_frames} frames into {clips} ...")
+            hold_start(work / "rss_short", clips, frames)
         out = work / "runs" / f"rss_{name}"
         _cli_run(clips, out, "--executor", "serial")
         markers[name] = _markers(out)
@@ -182,6 +184,48 @@ def _rss_runs(work: Path, opts: BenchOptions, log) -> dict:
         log(f"peak RSS, {name} clip, through {sorted(both)}: {peaks[name] / 2**20:.0f} MiB")
     peaks["stages"] = sorted(both)
     return peaks
+
+
+def hold_start(src: Path, dst: Path, frames: int) -> Path:
+    """The synth clip in ``src`` made ``frames`` long by holding its first frame (video, depth and
+    sidecar hands) before it starts: the person waits, then does the same grasp. The long clip of
+    the RSS check differs from the short one in length alone (a synth clip made long by stretching
+    its approach would be a different, slower grasp). Its gt.json is shifted to match."""
+    import av
+    import numpy as np
+
+    (video,) = sorted(src.glob("*.mp4"))
+    name = video.stem
+    dst.mkdir(parents=True, exist_ok=True)
+    src_frames = [f.to_ndarray(format="rgb24") for f in av.open(str(video)).decode(video=0)]
+    lead = frames - len(src_frames)
+    if lead < 0:
+        raise ConfigError(f"--long-frames {frames} is shorter than the short clip ({len(src_frames)} frames)")
+    with av.open(str(dst / video.name), "w") as out:
+        stream = out.add_stream("libx264", rate=30, options={"crf": "18", "preset": "fast", "threads": "1"})
+        stream.height, stream.width = src_frames[0].shape[:2]
+        stream.pix_fmt = "yuv420p"
+        for rgb in [src_frames[0]] * lead + src_frames:
+            out.mux(stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")))
+        out.mux(stream.encode(None))
+    depth = np.load(src / f"{name}.depth.npz")["depth"]
+    np.savez_compressed(dst / f"{name}.depth.npz", depth=np.concatenate([np.repeat(depth[:1], lead, 0), depth]))
+    sidecar = json.loads((src / f"{name}.json").read_text())
+    first = [h for h in sidecar["hands"] if h["frame"] == 0]
+    sidecar["hands"] = ([{**h, "frame": f} for f in range(lead) for h in first]
+                        + [{**h, "frame": h["frame"] + lead} for h in sidecar["hands"]])
+    (dst / f"{name}.json").write_text(json.dumps(sidecar))
+    gt = json.loads((src / f"{name}.gt.json").read_text())
+    for key in ("contact_frame", "uv_frame", "lift_start_frame"):
+        if key in gt:
+            gt[key] += lead
+    gt["frames"] = frames
+    gt["phases"] = {"wait": [0, lead - 1], **{k: [a + lead, b + lead] for k, (a, b) in gt.get("phases", {}).items()}}
+    (dst / f"{name}.gt.json").write_text(json.dumps(gt))
+    mask0 = src / gt.get("object_mask_frame0", f"{name}.mask0.png")
+    if mask0.exists():
+        (dst / mask0.name).write_bytes(mask0.read_bytes())
+    return dst
 
 
 def _synth(out: Path, clips: int, seed: int, size: tuple[int, int], frames: int | None, log) -> Path:

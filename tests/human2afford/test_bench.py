@@ -31,3 +31,27 @@ def test_bench_reports_the_conventions_keys_with_sane_values(synth_clips, tmp_pa
     assert sum(stages.values()) <= result["wall_s_median"]["serial"] / 3 * 1.05
     assert result["identical_datasets"] is True
     assert "clips/min" in proc.stdout
+
+
+def test_the_long_clip_is_the_short_one_waiting_at_its_first_frame(synth_clips, tmp_path):
+    import shutil
+
+    import numpy as np
+
+    from human2afford.bench import hold_start
+    from human2afford.media import probe_video
+
+    short = tmp_path / "short"
+    short.mkdir()
+    for f in synth_clips.glob("clip_0000.*"):
+        shutil.copy(f, short / f.name)
+    n = probe_video(str(short / "clip_0000.mp4")).num_frames
+    long = hold_start(short, tmp_path / "long", n + 25)
+    assert probe_video(str(long / "clip_0000.mp4")).num_frames == n + 25
+    depth_s, depth_l = (np.load(d / "clip_0000.depth.npz")["depth"] for d in (short, long))
+    assert depth_l.shape[0] == n + 25
+    assert (depth_l[:26] == depth_s[0]).all() and (depth_l[25:] == depth_s).all()
+    hands_s, hands_l = (json.loads((d / "clip_0000.json").read_text())["hands"] for d in (short, long))
+    assert {h["frame"] for h in hands_l} == set(range(n + 25)) >= {h["frame"] + 25 for h in hands_s}
+    gt_s, gt_l = (json.loads((d / "clip_0000.gt.json").read_text()) for d in (short, long))
+    assert gt_l["contact_frame"] == gt_s["contact_frame"] + 25 and gt_l["contact_uv"] == gt_s["contact_uv"]
