@@ -46,7 +46,7 @@ class BenchOptions:
     repeats: int = 3
     short_frames: int = 150  # 5 s at 30 fps
     long_frames: int = 1800  # 60 s
-    shard_size: int = 4
+    shard_size: int = 2  # 20 clips make 10 shards: 2 workers split them evenly (5 would leave one idle for a fifth)
 
 
 def run_bench(opts: BenchOptions, log=lambda msg: print(msg, file=sys.stderr)) -> dict:

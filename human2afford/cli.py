@@ -132,7 +132,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=3, help="runs per executor; walls are medians (default 3)")
     bench.add_argument("--short-frames", type=int, default=150, help="the short clip of the RSS check (default 150: 5 s)")
     bench.add_argument("--long-frames", type=int, default=1800, help="the long clip of the RSS check (default 1800: 60 s)")
-    bench.add_argument("--shard-size", type=int, default=4)
+    bench.add_argument("--shard-size", type=int, default=2, help="clips per shard (default 2: enough shards to keep 2 workers busy)")
 
     demo = sub.add_parser("demo", help="synthesise clips, run the pipeline on them, render samples")
     demo.add_argument("--out", default="demo_out")

@@ -101,12 +101,9 @@ class Storage:
     def write_table(self, uri: str, table: pa.Table) -> None:
         """A Parquet file, written atomically."""
         sink = pa.BufferOutputStream()
-        # image columns hold PNG/JPEG bytes already: zstd and dictionaries over them cost time for
-        # nothing (a third of a stage's write); everything else is zstd-compressed
-        encoded = {f.name for f in table.schema if pa.types.is_binary(f.type) or pa.types.is_large_binary(f.type)}
-        compression = {name: ("none" if name in encoded else "zstd") for name in table.column_names}
-        dictionary = [name for name in table.column_names if name not in encoded]
-        pq.write_table(table, sink, compression=compression, use_dictionary=dictionary)
+        # zstd at level 1: as small as the default level on these tables (PNG columns barely
+        # compress either way) and the fastest to write, which every stage does once per shard
+        pq.write_table(table, sink, compression="zstd", compression_level=1)
         self.write_bytes(uri, sink.getvalue().to_pybytes())
 
     def read_table(self, uri: str, columns: list[str] | None = None) -> pa.Table:
