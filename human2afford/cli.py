@@ -79,6 +79,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="--format mcap: colour as JPEG CompressedImage (default) or rgb8 Image")
     synth.add_argument("--mcap-depth", choices=["16UC1", "32FC1"], default="16UC1",
                        help="--format mcap: depth as 16UC1 millimetres (default) or 32FC1 metres")
+    synth.add_argument("--mix", choices=["kitchen", "simple"], default="kitchen",
+                       help="kitchen (default): hands from afar, beside, behind or next to the part, distractors on "
+                            "the way, pans, cabinets, objects of the same kind; simple: hands from afar only")
 
     inspect = sub.add_parser("inspect", help="summarise a shard, or a run directory's funnel")
     inspect.add_argument("path", help="a .parquet file or a run's --out directory")
@@ -252,7 +255,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     paths = generate(args.out, args.clips, args.seed, args.size, workers=args.workers,
                      joint_noise=args.joint_noise, depth=not args.no_depth, fmt=args.fmt,
-                     mcap_color=args.mcap_color, mcap_depth=args.mcap_depth)
+                     mcap_color=args.mcap_color, mcap_depth=args.mcap_depth, mix=args.mix)
     print(f"wrote {len(paths)} clips to {args.out} in {time.perf_counter() - t0:.1f} s")
     return 0
 

@@ -87,7 +87,7 @@ def synth_clips(tmp_path_factory) -> Path:
     from human2afford.synth import generate
 
     out = tmp_path_factory.mktemp("synth")
-    generate(out, 3, seed=7, size=(480, 360))
+    generate(out, 3, seed=7, size=(480, 360), mix="simple")  # clips every stage handles (see synth.generate)
     return out
 
 
@@ -110,7 +110,7 @@ def synth_mcap_clips(tmp_path_factory) -> Path:
     from human2afford.synth import generate
 
     out = tmp_path_factory.mktemp("synth_mcap")
-    generate(out, 3, seed=7, size=(480, 360), fmt="mcap")
+    generate(out, 3, seed=7, size=(480, 360), fmt="mcap", mix="simple")
     return out
 
 
@@ -131,5 +131,5 @@ def synth_no_depth_clips(tmp_path_factory) -> Path:
     from human2afford.synth import generate
 
     out = tmp_path_factory.mktemp("synth_no_depth")
-    generate(out, 3, seed=7, size=(480, 360), depth=False)
+    generate(out, 3, seed=7, size=(480, 360), depth=False, mix="simple")
     return out

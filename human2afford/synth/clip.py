@@ -6,12 +6,12 @@ and `_validate_images`. The returned `Clip` renders any frame on demand (cached)
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
-from . import animate, scene as sc
+from . import animate, scene as sc, textures
 from .hand import CHAIN, PAIRS, TIP, HandModel, pair_frame_local
 from .primitives import Box, Capsule, union_sdf
 from .render import Camera, Layer, View, depth_metres, draw, shade
@@ -48,6 +48,7 @@ class Clip:
     skin: object
     rng: np.random.Generator
     posture: str  # of the non-pair finger among index/middle ("curled", "half", "raised")
+    path: str = "far"  # where the hand starts (clip.PATHS)
     _cache: dict = field(default_factory=dict, repr=False)
     _views: dict = field(default_factory=dict, repr=False)
 
@@ -143,6 +144,20 @@ class Clip:
     def joints_cam(self, t: int) -> np.ndarray:
         return self.cameras[t].to_cam(self.joints[t])
 
+    def mask0(self) -> np.ndarray:
+        """(H, W) bool: the rigid thing that moves with the grasp (ids MASK_IDS: the object, or a
+        drawer front with its handle) as seen in frame 0 without the hand."""
+        return np.isin(self.id_layer(0, hand=False).ids, sc.MASK_IDS)
+
+    def clearance(self, obj: int) -> float | None:
+        """Metres between the hand (and forearm) and the primitives with id `obj` before the
+        lift, over all frames (<= 0: touched); None when there is no such primitive."""
+        prims = [p for p in self.scene.distractors if p.obj == obj]
+        if not prims:
+            return None
+        return min(float((union_sdf(prims, pts) - r).min())
+                   for pts, r in (_segments(self, t) for t in range(self.timeline.lift_start)))
+
     def target_sdf(self, t: int, points_world: np.ndarray) -> np.ndarray:
         return union_sdf(self.object_prims(t)[:len(self.scene.target.prims)], points_world)
 
@@ -161,22 +176,52 @@ def palm_slab(J: np.ndarray, side: str, model: HandModel, mats) -> Box:
 
 # --- drawing a clip -------------------------------------------------------------------------
 
-def make_clip(seed: int, index: int, size: tuple[int, int], frames: int | None = None) -> Clip:
+# "kitchen": every kind of clip (below); "simple": hands from afar, no pans, no objects of the
+# target's kind, nothing on the hand's way (the clips that every stage handles: stage tests)
+MIXES = ("kitchen", "simple")
+SIMPLE_SHAPES = ("box", "cylinder", "mug", "drawer")
+PATHS = ("far", "near", "beside", "behind")  # where the hand starts (see `_start_position`)
+PATH_P = (0.3, 0.25, 0.2, 0.25)
+ON_THE_WAY_P = 0.45  # of the clips whose hand travels (not "near"): a distractor under its path
+
+
+def make_clip(seed: int, index: int, size: tuple[int, int], frames: int | None = None,
+              choice: "Choice | None" = None, mix: str = "kitchen") -> Clip:
     """The validated clip `index` of dataset `seed` at `size` = (W, H) (see module doc).
 
-    The discrete choices (pair, shape, hand, approach, jitter) are drawn first and kept while
-    the continuous ones are redrawn, so rejections do not skew their distribution."""
+    The discrete choices (pair, shape, hand, approach, jitter, hand path, a distractor on the
+    way) are drawn first and kept while the continuous ones are redrawn, so rejections do not
+    skew their distribution. `choice` fixes them instead (tests, a chosen kind of clip); `mix`
+    is the distribution they are drawn from (MIXES)."""
     rng = np.random.default_rng([seed, index])
     for _ in range(CHOICE_DRAWS):
-        choice = Choice(PAIR_NAMES[int(rng.integers(3))], sc.SHAPES[int(rng.integers(4))],
-                        "right" if rng.random() < 0.5 else "left", bool(rng.random() < 0.5),
-                        bool(rng.random() < 0.3))
+        drawn = choice or draw_choice(rng, mix)
         for _ in range(MAX_ATTEMPTS):
             try:
-                return _attempt(rng, size, frames, choice)
+                return _attempt(rng, size, frames, drawn)
             except Rejected:
                 continue
     raise RuntimeError(f"clip {index}: no valid draw")
+
+
+def draw_choice(rng: np.random.Generator, mix: str = "kitchen") -> "Choice":
+    """The discrete choices of one clip from `mix` (MIXES). A drawer is approached from the
+    person's side of the cabinet (its front faces the camera), never from behind."""
+    if mix not in MIXES:
+        raise ValueError(f"mix must be one of {', '.join(MIXES)}, not {mix!r}")
+    kitchen = mix == "kitchen"
+    shapes = sc.SHAPES if kitchen else SIMPLE_SHAPES
+    pair = PAIR_NAMES[int(rng.integers(3))]
+    shape = shapes[int(rng.integers(len(shapes)))]
+    side = "right" if rng.random() < 0.5 else "left"
+    top, jitter = bool(rng.random() < 0.5), bool(rng.random() < 0.3)
+    if not kitchen:
+        return Choice(pair, shape, side, top, jitter, "far", False, False)
+    path = PATHS[int(rng.choice(len(PATHS), p=PATH_P))]
+    if shape == "drawer" and path == "behind":
+        path = "beside"
+    over = path != "near" and bool(rng.random() < ON_THE_WAY_P)
+    return Choice(pair, shape, side, top, jitter, path, over)
 
 
 @dataclass(frozen=True)
@@ -187,6 +232,28 @@ class Choice:
     side: str
     top: bool  # prefer a top approach (when the object offers one)
     jitter: bool
+    path: str = "far"  # one of PATHS
+    over: bool = False  # a distractor stands on the hand's way (the hand may brush it)
+    twins: bool = True  # other objects of the target's kind may stand beside it
+
+
+def _start_position(rng, path: str, over: bool, grasp: sc.Grasp, pref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(pre-grasp position, start position) (3,) world of the grasp anchor for a hand `path`:
+    "far" and "behind" come 12-20 cm from the person's side (`pref`, behind the objects when the
+    person stands across the table), "beside" comes in low from the side of the part, "near"
+    starts a few cm from it (the hand was already there). A path `over` a distractor stays low."""
+    if path == "near":
+        pre = grasp.centre - rng.uniform(0.035, 0.055) * grasp.z
+        dirn = unit(pref + rng.uniform(-0.6, 0.6) * np.cross(UP, pref) + rng.uniform(0.2, 1.0) * UP)
+        return pre, pre + rng.uniform(0.01, 0.04) * dirn
+    pre = grasp.centre - rng.uniform(0.06, 0.08) * grasp.z
+    if path == "beside":
+        lateral = unit(np.cross(UP, grasp.z) + 1e-9 * pref)
+        lateral = lateral if lateral @ pref >= 0 else -lateral
+        away = rng.uniform(0.1, 0.16) * lateral + rng.uniform(0, 0.06) * pref
+    else:
+        away = rng.uniform(0.12, 0.2) * pref
+    return pre, pre + away + (rng.uniform(0.0, 0.04) if over else rng.uniform(0.03, 0.1)) * UP
 
 
 def _attempt(rng: np.random.Generator, size, frames, choice: Choice) -> Clip:
@@ -194,7 +261,8 @@ def _attempt(rng: np.random.Generator, size, frames, choice: Choice) -> Clip:
                                            choice.jitter)
     model = HandModel(side, rng.uniform(0.92, 1.08), rng.uniform(0.0075, 0.0085),
                       rng.uniform(0.011, 0.013))
-    scene = sc.sample_scene(rng, size, pair, shape, side, model.radius)
+    scene = sc.sample_scene(rng, size, pair, shape, side, model.radius, across=choice.path == "behind",
+                            twins=choice.twins)
     tl = animate.sample_timeline(rng, frames)
     g_loc, y_loc = pair_frame_local(model, pair, rng)
     widen = rng.uniform(0.01, 0.015) if pair == "index-middle" else rng.uniform(0.02, 0.035)
@@ -216,8 +284,7 @@ def _attempt(rng: np.random.Generator, size, frames, choice: Choice) -> Clip:
         if (R_wh @ arm_dir_local) @ pref < 0.3:
             continue  # the forearm would point away from the person
         start_R = R_wh @ random_rotation(rng, np.radians(25))
-        pre = grasp.centre - rng.uniform(0.06, 0.08) * grasp.z
-        start_p = pre + rng.uniform(0.12, 0.2) * scene.hand_pref + rng.uniform(0.03, 0.1) * UP
+        pre, start_p = _start_position(rng, choice.path, choice.over, grasp, scene.hand_pref)
         Rs, ps = animate.hand_track(tl, (start_R, start_p), pre, (R_wh, grasp.centre), lift)
         joints = ps[:, None, :] + np.einsum("tij,tkj->tki", Rs, J_local - anchor)
         cams = _cameras(scene.camera, rng, tl.frames, jitter)
@@ -227,7 +294,9 @@ def _attempt(rng: np.random.Generator, size, frames, choice: Choice) -> Clip:
             continue
         offsets = np.array([tl.lift_progress(t) * lift for t in range(tl.frames)])
         clip = Clip(scene, model, pair, grasp, tl, joints, arm, 0.022 * model.scale, offsets,
-                    cams, jitter, skin_material(rng), rng, posture)
+                    cams, jitter, skin_material(rng), rng, posture, choice.path)
+        if choice.over and not _put_on_the_way(clip, rng):
+            continue
         try:
             _validate_geometry(clip)
             _validate_images(clip)
@@ -235,6 +304,34 @@ def _attempt(rng: np.random.Generator, size, frames, choice: Choice) -> Clip:
             continue
         return clip
     raise Rejected
+
+
+def _put_on_the_way(clip: Clip, rng: np.random.Generator) -> bool:
+    """Stand a box or cylinder (id ON_THE_WAY) on the table under the hand's path, 30-70 % of the
+    way through its travel, as tall as the hand's lowest point over its footprint allows less a
+    clearance of -1 to 12 mm (the hand may brush its top); False where no such object of 3-30 cm
+    fits (too near the target, the cabinet or another distractor)."""
+    s = clip.scene
+    split = max(1, round(0.65 * (clip.timeline.approach - 1)))
+    t = int(round(rng.uniform(0.3, 0.7) * split))
+    palm = clip.joints[t][[0, 5, 9, 13, 17]].mean(axis=0)
+    prims, rad = sc.make_distractor(rng, float(rng.choice(textures.OBJECT_HUES)), sc.ON_THE_WAY, 1.0)
+    pos = np.array([palm[0], palm[1], 0.0])
+    if np.hypot(*(pos[:2] - s.target.centre_xy)) < s.target.radius + rad + 0.02 \
+            or sc._in_keepout(s.target.keepout, pos[:2], rad) \
+            or any(np.hypot(*(pos[:2] - p.c[:2])) < rad + 0.05 for p in s.distractors):
+        return False
+    lowest = np.inf
+    for f in range(clip.timeline.lift_start):
+        pts, r = _segments(clip, f)
+        over = np.hypot(pts[:, 0] - pos[0], pts[:, 1] - pos[1]) < rad + r
+        if over.any():
+            lowest = min(lowest, float((pts[over, 2] - r[over]).min()))
+    height = lowest - rng.uniform(-0.001, 0.012)
+    if not 0.03 <= height <= 0.3:
+        return False
+    clip.scene = replace(s, distractors=[*s.distractors, sc.with_height(prims[0], height).moved(pos)])
+    return True
 
 
 def _place(model: HandModel, pair: str, grasp: sc.Grasp, target_prims, frame_loc, widen: float,
@@ -335,10 +432,13 @@ def _validate_geometry(clip: Clip) -> None:
         pts, r = _segments(clip, t)
         if (clip.target_sdf(t, pts) - r).min() < -1e-3:
             raise Rejected("hand inside the target")
-        obstacles = [*s.distractors, *s.target.fixed, *[p.moved(clip.offsets[t])
-                                                        for p in s.target.movers]]
+        obstacles = [*[p for p in s.distractors if p.obj != sc.ON_THE_WAY], *s.target.fixed,
+                     *[p.moved(clip.offsets[t]) for p in s.target.movers]]
         if obstacles and (union_sdf(obstacles, pts) - r).min() < 0.002:
             raise Rejected("hand inside another object")
+        brushed = [p for p in s.distractors if p.obj == sc.ON_THE_WAY]
+        if brushed and (union_sdf(brushed, pts) - r).min() < -0.001:
+            raise Rejected("hand inside the object on its way")  # brushing its top is fine
         if (pts[:, 2] - r).min() < 0.002:
             raise Rejected("hand below the table")
         slab = palm_slab(clip.joints[t], clip.side, clip.model, ())
@@ -348,8 +448,9 @@ def _validate_geometry(clip: Clip) -> None:
 
 def _validate_images(clip: Clip) -> None:
     """Target fully in view and unoccluded in frame 0; the hand's silhouette clear of the
-    (dilated) target silhouette in frames 0-9; the grasp centre's ray hits the target; some of
-    the hand visible at contact."""
+    (dilated) target silhouette in frames 0-9 for a hand that comes from afar, in frame 0 for
+    the other paths (a hand that starts next to the part: its contact region is seen at least
+    there); the grasp centre's ray hits the target; some of the hand visible at contact."""
     cam = clip.cameras[0]
     w, h = cam.size
     mask0 = clip.id_layer(0, hand=False).ids == sc.TARGET
@@ -364,10 +465,13 @@ def _validate_images(clip: Clip) -> None:
             raise Rejected("distractor occludes the target")
     # The target is static until the lift; a jittering camera moves it by < 0.4 deg + 2 mm.
     grow = max(2, w // 120) + (int(np.ceil(cam.K[0] * np.radians(0.4))) + 2 if clip.jitter else 0)
+    early = 10
+    if clip.path != "far":
+        grow, early = 1, 1
     near = cv2.dilate(mask0.astype(np.uint8), np.ones((2 * grow + 1,) * 2, np.uint8)) > 0
     rows, cols = np.nonzero(near)
     box = (rows.min(), rows.max() + 1, cols.min(), cols.max() + 1)
-    for t in range(10):
+    for t in range(early):
         prims = clip.hand_prims(t)
         rects = [clip.view(t).rect(p) for p in prims]
         if not any(r is not None and r[0] < box[1] and box[0] < r[1] and r[2] < box[3]

@@ -1,5 +1,11 @@
 """Random scenes: the table, one target object with its candidate grasps, distractors, camera, light.
 
+Targets: a box, a can or bottle, a mug (by its body or its handle), a pan (by its handle), a drawer
+of a cabinet with 1-3 drawers (by its handle bar). Distractors: plain boxes and cylinders, and
+objects of the target's own kind (a second mug, can, pan; the cabinet's other drawers). Ids:
+TARGET marks the grasped object (the handle bar of a drawer), MOVER the rest of the rigid thing
+that moves with the grasp (the drawer front and its box); the object's mask is both (MASK_IDS).
+
 World frame: table plane z = 0, +z up, metres; the target stands at the origin. A grasp is given
 by its centre (midpoint of the pair's two fingertip joints at contact), the closing direction y
 (first finger -> second), the approach z (palm normal, orthogonal to y) and the tip-centre
@@ -8,7 +14,7 @@ surface on opposite sides.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -18,7 +24,10 @@ from .render import Camera, Light
 from .rigid import UP, axis_angle, look_at, unit
 
 NOTHING, TABLE, TARGET, HAND, ARM, SUPPORT, DISTRACTOR = 0, 1, 2, 3, 4, 5, 6
-SHAPES = ("box", "cylinder", "mug", "drawer")
+ON_THE_WAY = 26  # the distractor the hand passes over (others take DISTRACTOR + k, k < 20)
+MOVER = 40
+MASK_IDS = (TARGET, MOVER)  # the rigid thing that moves with the grasp (conventions: the mask)
+SHAPES = ("box", "cylinder", "mug", "drawer", "pan")
 THIN = 0.036  # widest object (m) an index-middle grasp straddles
 
 
@@ -40,8 +49,9 @@ class Grasp:
 
 @dataclass
 class Target:
-    """The object to grasp. `prims` carry id TARGET; `movers` move with it (drawer front) and
-    `fixed` never move (cabinet). `lift_dir` (3,) unit is where it goes after the hold."""
+    """The object to grasp. `prims` carry id TARGET; `movers` (id MOVER) move with it (drawer
+    front) and `fixed` never move (cabinet, its other drawers). `lift_dir` (3,) unit is where it
+    goes after the hold."""
     shape: str
     category: str
     prims: list
@@ -53,6 +63,7 @@ class Target:
     movers: list = field(default_factory=list)
     fixed: list = field(default_factory=list)
     keepout: tuple | None = None  # (centre (2,), half extents (2,), yaw) rectangle on the table
+    siblings: int = 0  # other objects of its kind that are part of the fixture (a cabinet's drawers)
 
 
 @dataclass
@@ -64,6 +75,7 @@ class Scene:
     target: Target
     distractors: list
     hand_pref: np.ndarray  # (3,) horizontal unit direction from the target towards the person
+    twins: int = 0  # distractors of the target's own kind
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -176,28 +188,47 @@ def make_mug(rng, pair, r, hues, toward: float) -> Target:
                   np.array([0, 0, h / 2]))
 
 
-def make_drawer(rng, pair, r, hues, facing: float) -> Target:
-    """A cabinet with a drawer front facing azimuth `facing`; the target is its handle bar
-    (3-4 cm tall, grasped across its height, on two standoffs). The drawer is pulled out."""
-    Wc, Hc, Dc = rng.uniform(0.3, 0.45), rng.uniform(0.2, 0.3), rng.uniform(0.2, 0.3)
+def make_drawer(rng, pair, r, hues, facing: float, stacked: bool = True) -> Target:
+    """A cabinet of 1-3 stacked drawers (30-60 cm wide: it can fill much of the view) facing
+    azimuth `facing`; the target is one drawer's handle bar (3-4 cm tall, grasped across its
+    height, on two standoffs) and the drawer front with its box moves with it (pulled out). The
+    other drawers, with their own bars, stay in the cabinet. Not `stacked`: one drawer in a
+    cabinet 30-45 cm wide (the "simple" mix's, drawn as before the stacked cabinets)."""
+    if stacked:
+        n, Wc, Dc = int(rng.choice([1, 2, 3], p=[0.45, 0.35, 0.2])), rng.uniform(0.3, 0.6), rng.uniform(0.2, 0.3)
+        Hd = rng.uniform(0.2, 0.3) if n == 1 else rng.uniform(0.13, 0.2)  # one drawer's height
+    else:
+        n, Wc, Hd, Dc = 1, rng.uniform(0.3, 0.45), rng.uniform(0.2, 0.3), rng.uniform(0.2, 0.3)
+    Hc, k = n * Hd, int(rng.integers(n))  # the grasped drawer, counted from the bottom
     R = _rz(facing - np.pi / 2)  # local x: along the front, y: out of the front, z: up
     wood = textures.table_material(rng)
     front = textures.object_material(rng, hues[1], texel=0.0015)
     hb, db = rng.uniform(0.03, min(0.04, THIN)), rng.uniform(0.015, 0.022)
-    Lb, gap = rng.uniform(0.10, 0.16), rng.uniform(0.025, 0.035)
-    zb = rng.uniform(0.6, 0.75) * Hc
+    Lb, gap = rng.uniform(0.10, min(0.16, Wc - 0.1)), rng.uniform(0.025, 0.035)
+    zrel = rng.uniform(0.6, 0.75) if n == 1 else rng.uniform(0.4, 0.6)
     bar_mat = textures.object_material(rng, hues[0])
 
     def box(obj, mat, c, half):
         return Box(obj, (mat,), R @ np.array(c, float), R, np.array(half, float))
 
+    def drawer(j, front_id, bar_id):
+        """Front, box and bar of drawer j: (front and box, bar prims)."""
+        z0, zb = j * Hd, j * Hd + zrel * Hd
+        parts = [box(front_id, front, (0, 0.01, z0 + Hd / 2), (Wc / 2 - 0.01, 0.01, Hd / 2 - 0.01)),
+                 box(front_id, wood, (0, -Dc / 2 + 0.01, z0 + Hd / 2), (Wc / 2 - 0.02, Dc / 2 - 0.02,
+                                                                     Hd / 2 - 0.02))]
+        bar = [box(bar_id, bar_mat, (0, 0.02 + gap + db / 2, zb), (Lb / 2, db / 2, hb / 2))]
+        bar += [box(bar_id, bar_mat, (sx * (Lb / 2 - 0.012), 0.02 + gap / 2, zb), (0.007, gap / 2, 0.007))
+                for sx in (-1, 1)]
+        return parts, bar
+
     fixed = [box(SUPPORT, wood, (0, -Dc / 2, Hc / 2), (Wc / 2, Dc / 2, Hc / 2))]
-    movers = [box(SUPPORT, front, (0, 0.01, Hc / 2), (Wc / 2 - 0.01, 0.01, Hc / 2 - 0.01)),
-              box(SUPPORT, wood, (0, -Dc / 2 + 0.01, Hc / 2), (Wc / 2 - 0.02, Dc / 2 - 0.02,
-                                                                Hc / 2 - 0.02))]
-    bar = [box(TARGET, bar_mat, (0, 0.02 + gap + db / 2, zb), (Lb / 2, db / 2, hb / 2))]
-    bar += [box(TARGET, bar_mat, (sx * (Lb / 2 - 0.012), 0.02 + gap / 2, zb), (0.007, gap / 2, 0.007))
-            for sx in (-1, 1)]
+    for j in range(n):
+        if j != k:
+            parts, bar = drawer(j, SUPPORT, SUPPORT)
+            fixed += parts[:1] + bar  # a closed drawer: its box is hidden inside the cabinet
+    movers, bar = drawer(k, MOVER, TARGET)
+    zb = k * Hd + zrel * Hd
     grasps = []
     for _ in range(4):
         c = R @ np.array([rng.uniform(-1, 1) * max(0.0, Lb / 2 - 0.03), 0.02 + gap + db / 2, zb])
@@ -207,13 +238,50 @@ def make_drawer(rng, pair, r, hues, facing: float) -> Target:
     centre = R @ np.array([0, 0.02 + gap, zb])
     keepout = ((R @ [0, -Dc / 2 + 0.02, 0])[:2], np.array([Wc / 2, Dc / 2 + 0.06]), facing - np.pi / 2)
     return Target("drawer", "drawer handle", bar, grasps, Lb / 2, centre[:2], centre,
-                  R[:, 1].copy(), movers, fixed, keepout)
+                  R[:, 1].copy(), movers, fixed, keepout, n - 1)
 
 
-def make_distractor(rng, hue: float, obj: int) -> tuple[list, float]:
-    """A box or cylinder at the origin (moved later); returns (prims, footprint radius)."""
+def make_pan(rng, pair, r, hues, toward: float) -> Target:
+    """A frying pan or saucepan (body 16-24 cm across, 4-7 cm deep; a closed cylinder whose top
+    cap is the dark inside) with a straight handle 11-17 cm long and 2-3.4 cm wide at the rim,
+    pointing roughly towards azimuth `toward` (the person), grasped from above across its width."""
+    R_p, h = rng.uniform(0.08, 0.12), rng.uniform(0.04, 0.07)
+    L, w_h = rng.uniform(0.11, 0.17), rng.uniform(0.02, min(0.034, THIN))
+    t_h = rng.uniform(0.012, 0.018)
+    psi = toward + rng.uniform(-0.8, 0.8)
+    R = _rz(psi)  # local x: along the handle
+    metal = textures.object_material(rng, hues[0])
+    inside = textures.Material(np.array([0.12, 0.12, 0.13], np.float32))
+    prims = [Cylinder(TARGET, (metal, inside, metal), np.array([0, 0, h / 2]), np.eye(3), R_p, h / 2),
+             Box(TARGET, (metal,), R @ np.array([R_p - 0.01 + L / 2, 0, h - t_h / 2]), R,
+                 np.array([L / 2 + 0.01, w_h / 2, t_h / 2]))]
+    grasps = []
+    for _ in range(4):  # palm down, tips on the two sides of the handle, within its thickness
+        c = R @ np.array([R_p + rng.uniform(0.45, 0.85) * L, 0, h - rng.uniform(0.3, 0.7) * t_h])
+        for y in (R[:, 1], -R[:, 1]):
+            grasps.append(Grasp(c, y.copy(), _tilt(y, -UP, rng.uniform(-20, 20)), w_h + 2 * r, "top", "handle"))
+    aim = R @ np.array([0.5 * (R_p + L) - 0.5 * R_p, 0, h / 2])
+    return Target("pan", "pan", prims, grasps, R_p + L, np.zeros(2), aim)
+
+
+def with_height(prim, height: float):
+    """A box or cylinder standing on the table (z = 0) at `height` metres tall."""
+    if isinstance(prim, Box):
+        return replace(prim, c=np.array([prim.c[0], prim.c[1], height / 2]),
+                       h=np.array([prim.h[0], prim.h[1], height / 2]))
+    return replace(prim, c=np.array([prim.c[0], prim.c[1], height / 2]), hz=height / 2)
+
+
+def relabelled(prims: list, obj: int) -> list:
+    """The same primitives carrying id `obj`."""
+    return [replace(p, obj=obj) for p in prims]
+
+
+def make_distractor(rng, hue: float, obj: int, height: float | None = None) -> tuple[list, float]:
+    """A box or cylinder at the origin (moved later), 4-14 cm tall unless `height` is given;
+    returns (prims, footprint radius)."""
     mat = textures.object_material(rng, hue)
-    h = rng.uniform(0.04, 0.14)
+    h = rng.uniform(0.04, 0.14) if height is None else height
     if rng.random() < 0.5:
         half = np.array([rng.uniform(0.02, 0.05), rng.uniform(0.02, 0.05), h / 2])
         box = Box(obj, (mat,), np.array([0, 0, h / 2]), _rz(rng.uniform(0, np.pi)), half)
@@ -222,9 +290,59 @@ def make_distractor(rng, hue: float, obj: int) -> tuple[list, float]:
     return [Cylinder(obj, (mat,), np.array([0, 0, h / 2]), np.eye(3), R_c, h / 2)], R_c
 
 
-def place_distractors(rng, target: Target, cam_dir: np.ndarray, hues) -> list:
-    """0-2 distractors (half the clips have none) >= 8 cm from the target's footprint, never in
-    the camera's wedge in front of it nor in the cabinet; `cam_dir` (3,) horizontal to camera."""
+def make_twin(rng, target: Target, pair: str, r: float, hue: float, obj: int) -> tuple[list, float] | None:
+    """Another object of the target's kind (a second mug, can, box, pan) at the origin, with id
+    `obj`, and its footprint radius; None for a drawer (its twins are the cabinet's drawers)."""
+    hues = (hue, hue + 0.1)
+    toward = rng.uniform(0, 2 * np.pi)
+    if target.shape == "box":
+        twin = make_box(rng, pair, r, hues)
+    elif target.shape == "cylinder":
+        twin = make_cylinder(rng, pair, r, hues)
+    elif target.shape == "mug":
+        twin = make_mug(rng, pair, r, hues, toward)
+    elif target.shape == "pan":
+        twin = make_pan(rng, pair, r, hues, toward)
+    else:
+        return None
+    return relabelled(twin.prims, obj), twin.radius
+
+
+def place_distractors(rng, target: Target, cam_dir: np.ndarray, hues, pair: str, r: float,
+                      twins_ok: bool = True) -> tuple[list, int]:
+    """0-2 plain distractors (45 % of the clips have none) and, in 35 % of the clips, one more
+    object of the target's own kind (half of the time in the target's colour, like a set of
+    mugs), each 4-20 cm from the target's footprint, never in the camera's wedge in front of it
+    nor in the cabinet; `cam_dir` (3,) horizontal to camera. Returns their primitives and how
+    many of them are the target's kind (0 or 1)."""
+    if not twins_ok:
+        return _place_plain_distractors(rng, target, cam_dir, hues), 0
+    n = int(rng.choice([0, 1, 2], p=[0.45, 0.35, 0.2]))
+    twin = bool(rng.random() < 0.35)
+    same_hue = bool(rng.random() < 0.5)
+    made = [make_distractor(rng, hues[2 + k], DISTRACTOR + k) for k in range(n)]
+    if twin:
+        made.append(make_twin(rng, target, pair, r, hues[0] if same_hue else hues[2 + n], DISTRACTOR + n))
+    placed: list[tuple[list, float]] = []
+    for prims, rad in (m for m in made if m is not None):
+        for _ in range(20):
+            az = rng.uniform(0, 2 * np.pi)
+            dirn = np.array([np.cos(az), np.sin(az), 0.0])
+            if dirn @ cam_dir > np.cos(np.radians(50)):
+                continue  # between the camera and the target
+            pos = np.append(target.centre_xy, 0) + (target.radius + rad + rng.uniform(0.04, 0.2)) * dirn
+            crowded = any(np.hypot(*(pos[:2] - p[0].c[:2])) < rad + pr + 0.03 for p, pr in placed)
+            if not crowded and not _in_keepout(target.keepout, pos[:2], rad):
+                placed.append(([p.moved(pos) for p in prims], rad))
+                break
+    twins = int(twin and any(p[0].obj == DISTRACTOR + n for p, _ in placed))
+    return [p for prims, _ in placed for p in prims], twins
+
+
+def _place_plain_distractors(rng, target: Target, cam_dir: np.ndarray, hues) -> list:
+    """The "simple" mix's: 0-2 plain distractors (half the clips have none) >= 8 cm from the
+    target's footprint, never in the camera's wedge in front of it nor in the cabinet (drawn as
+    before the kitchen mix, so that mix's clips stay what they were)."""
     n = int(rng.choice([0, 1, 2], p=[0.5, 0.3, 0.2]))
     placed: list[tuple[object, float]] = []
     for k in range(n):
@@ -274,24 +392,35 @@ def make_light(rng) -> Light:
     return Light(d, amb, rng.uniform(0.55, 0.7), np.array([0.25, 0.26, 0.3], np.float32))
 
 
-def sample_scene(rng, size, pair: str, shape: str, side: str, radius: float) -> Scene:
-    """A full random scene for one clip (the target built for `pair` and `shape`)."""
+def sample_scene(rng, size, pair: str, shape: str, side: str, radius: float, across: bool = False,
+                 twins: bool = True) -> Scene:
+    """A full random scene for one clip (the target built for `pair` and `shape`). The person
+    stands beside the camera, on the side of the hand (`hand_pref` towards the camera's right or
+    left), or with `across` on the far side of the table facing the camera (hands then come from
+    behind the objects). `twins`: objects of the target's kind may stand beside it (other
+    drawers in the cabinet); without, the scene is drawn as the "simple" mix's."""
     hues = rng.permutation(textures.OBJECT_HUES)
     cam_az = rng.uniform(0, 2 * np.pi)
     to_cam = np.array([np.cos(cam_az), np.sin(cam_az), 0.0])
     right = np.cross(-to_cam, UP)  # the camera's right, horizontal
-    beta = np.radians(rng.uniform(0, 50))
-    pref = unit((right if side == "right" else -right) * np.cos(beta) + to_cam * np.sin(beta))
+    if across:
+        beta = np.radians(rng.uniform(20, 70))
+        pref = unit(-to_cam * np.sin(beta) + (right if side == "right" else -right) * np.cos(beta))
+    else:
+        beta = np.radians(rng.uniform(0, 50))
+        pref = unit((right if side == "right" else -right) * np.cos(beta) + to_cam * np.sin(beta))
+    toward = np.arctan2(pref[1], pref[0])
     if shape == "box":
         target = make_box(rng, pair, radius, hues)
     elif shape == "cylinder":
         target = make_cylinder(rng, pair, radius, hues)
     elif shape == "mug":
-        target = make_mug(rng, pair, radius, hues, np.arctan2(pref[1], pref[0]))
+        target = make_mug(rng, pair, radius, hues, toward)
+    elif shape == "pan":
+        target = make_pan(rng, pair, radius, hues, toward)
     else:
-        target = make_drawer(rng, pair, radius, hues, cam_az + np.radians(rng.uniform(-30, 30)))
-    distractors = place_distractors(rng, target, to_cam, hues)
+        target = make_drawer(rng, pair, radius, hues, cam_az + np.radians(rng.uniform(-30, 30)), stacked=twins)
+    distractors, twins = place_distractors(rng, target, to_cam, hues, pair, radius, twins)
     table = Plane(TABLE, (textures.table_material(rng),))
     camera = make_camera(rng, size, cam_az, target, pref)
-    return Scene(camera, make_light(rng), table, target, distractors, pref)
-
+    return Scene(camera, make_light(rng), table, target, distractors, pref, twins + target.siblings)

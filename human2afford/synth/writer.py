@@ -1,4 +1,5 @@
-"""Writing a clip: NAME.mp4 (H.264), NAME.json (sidecar), NAME.depth.npz, NAME.gt.json, NAME.mask0.png;
+"""Writing a clip: NAME.mp4 (H.264), NAME.json (sidecar), NAME.depth.npz, NAME.gt.json, NAME.mask0.png,
+NAME.masks.npz;
 or, with ``fmt="mcap"``, NAME.mcap (a ROS 2 RGB-D recording) in place of the mp4 and the depth.npz.
 
 Formats follow docs/conventions (camera frame OpenCV, metres, pixels with integer centres):
@@ -6,7 +7,10 @@ Formats follow docs/conventions (camera frame OpenCV, metres, pixels with intege
   with any hand pixel visible: frame, side, joints_cam (21, 3) m, joints_uv (21, 2) px);
 - depth.npz: `depth` (T, H, W) uint16 millimetres, 0 = hole (sensor-like: hand and arm included);
 - gt.json: see `ground_truth`;
-- mask0.png: 8-bit 0/255, the target's visible pixels in frame 0.
+- mask0.png: 8-bit 0/255, the visible pixels in frame 0 (without the hand) of the rigid thing
+  that moves with the grasp: the object, or a drawer front with its handle bar;
+- masks.npz: `masks` (T, H, W) bool, the same thing's visible pixels in every frame, where the
+  hand and arm hide them too (what a mask of I_p can show; gt.json's `object_masks`).
 """
 from __future__ import annotations
 
@@ -25,7 +29,8 @@ from .rigid import gripper_frame, palm_normal, quat_wxyz
 
 FPS = 30
 INSTRUCTIONS = {"box": "pick up the box", "can": "pick up the can", "bottle": "pick up the bottle",
-                "mug": "pick up the mug", "drawer handle": "open the drawer"}
+                "mug": "pick up the mug", "drawer handle": "open the drawer", "pan": "pick up the pan"}
+OBJECT_KIND = {"drawer handle": "drawer"}  # gt.json's object_kind: the category, a drawer by name
 
 
 def _r(x, nd: int):
@@ -109,25 +114,29 @@ def write_clip(clip: Clip, out_dir: Path, name: str, joint_noise: tuple[float, f
     w, h = clip.cameras[0].size
     holes = clip.rng.uniform(0.006, 0.014)
     edges = 0.0 if clip.rng.random() < 0.3 else clip.rng.uniform(0.3, 0.7)
-    hands, mask0 = [], None
+    hands, masks = [], np.zeros((clip.frames, h, w), bool)
     sink = SINKS[fmt](out_dir, name, (w, h), clip.frames, color=mcap_color, depth=mcap_depth, with_depth=depth)
     try:
         for t in range(clip.frames):
             rgb, z, ids = clip.render(t)
             sink.write(t, rgb, sensor_depth(z, clip.rng, edges, holes), clip.cameras[t].K)
-            if t == 0:
-                mask0 = ids == sc.TARGET
+            masks[t] = np.isin(ids, sc.MASK_IDS)
             if np.any(ids == sc.HAND):
                 hands.append(hand_entry(clip, t, joint_noise, noise_rng))
             clip.forget(t)
     finally:
         sink.close()
-    cv2.imwrite(str(out_dir / f"{name}.mask0.png"), mask0.astype(np.uint8) * 255)
+    cv2.imwrite(str(out_dir / f"{name}.mask0.png"), clip.mask0().astype(np.uint8) * 255)
+    np.savez_compressed(out_dir / f"{name}.masks.npz", masks=masks)
     side = {k: v for k, v in sidecar(clip, name, hands).items() if k not in sink.sidecar_leaves_out}
     _dump(out_dir / f"{name}.json", side)
     _dump(out_dir / f"{name}.gt.json", ground_truth(clip, name, {"hole_fraction": holes,
                                                                  "edge_dropout": edges}))
     return sink.path
+
+
+def _round_or_none(x: float | None, nd: int) -> float | None:
+    return None if x is None else round(x, nd)
 
 
 def _dump(path: Path, obj: dict) -> None:
@@ -178,10 +187,15 @@ def ground_truth(clip: Clip, name: str, holes: dict) -> dict:
     tips = {f: J[TIP[f]] for f in ("thumb", "index", "middle")}
     gt = {"contact_frame": c, "contact_uv": _r(uv, 3), "contact_xyz": _r(xyz, 6),
           "contact_quat_wxyz": _r(quat_wxyz(R), 8), "finger_pair": clip.pair,
-          "object_mask_frame0": f"{name}.mask0.png",
+          "object_mask_frame0": f"{name}.mask0.png", "object_masks": f"{name}.masks.npz",
           "hand_side": clip.side, "object": clip.scene.target.category,
           "object_shape": clip.scene.target.shape, "grasp_part": clip.grasp.part,
-          "approach": clip.grasp.approach, "camera_jitter": clip.jitter,
+          "object_kind": OBJECT_KIND.get(clip.scene.target.category, clip.scene.target.category),
+          "functional_part": clip.grasp.part != "body",
+          "approach": clip.grasp.approach, "hand_path": clip.path,
+          "passes_over": any(p.obj == sc.ON_THE_WAY for p in clip.scene.distractors),
+          "on_the_way_clearance_m": _round_or_none(clip.clearance(sc.ON_THE_WAY), 4),
+          "same_kind_objects": clip.scene.twins, "camera_jitter": clip.jitter,
           "nonpair_posture": "thumb away" if clip.pair == "index-middle" else clip.posture,
           "fingertips_uv_contact": {f: _r([fx * p[0] / p[2] + cx, fy * p[1] / p[2] + cy], 3)
                                     for f, p in tips.items()},

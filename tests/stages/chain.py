@@ -49,7 +49,7 @@ def build_chain(root: Path, depth: bool = True) -> Chain:
     """``depth=False``: the same clips without depth files (given hands, no depth: the pixel path)."""
     from human2afford.synth import generate
 
-    generate(root, CLIPS, seed=SEED, size=SIZE, depth=depth)
+    generate(root, CLIPS, seed=SEED, size=SIZE, depth=depth, mix="simple")  # clips every stage handles
     storage = Storage()
     context = StageContext(storage=storage, input_root=str(root), chain_key="tests-chain")
     records: list[Record] = list_clips(str(root), storage)

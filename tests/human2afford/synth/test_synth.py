@@ -168,12 +168,13 @@ def test_sensor_depth_at_visible_tips(out, clips):
     assert checked >= 1
 
 
-def test_mask0_is_the_targets_id_buffer(out, clips):
+def test_mask0_is_the_moving_things_id_buffer(out, clips):
+    """mask0: what moves with the grasp (the target, a drawer front) seen in frame 0 without the hand."""
     for i, clip in enumerate(clips):
         mask = load(out, i)[3]
-        ids = clip.id_layer(0).ids
-        assert np.array_equal(mask > 0, ids == sc.TARGET)
-        assert not np.any((clip.id_layer(0, scene=False).ids > 0) & (mask > 0))
+        ids = clip.id_layer(0, hand=False).ids
+        assert np.array_equal(mask > 0, np.isin(ids, (sc.TARGET, sc.MOVER)))
+        assert np.any(ids == sc.TARGET)
 
 
 def test_phases(clips):
@@ -187,7 +188,7 @@ def test_phases(clips):
         assert not np.any(clip.offsets[:lift]) and np.all(np.linalg.norm(clip.offsets[lift:], axis=1) > 0)
         moved = clip.joints[lift:] - clip.joints[lift - 1]
         assert np.allclose(moved, (clip.offsets[lift:])[:, None, :])  # hand and object together
-        for t in range(10):
+        for t in range(10 if clip.path == "far" else 1):  # a hand from afar, or one already near
             hand = clip.id_layer(t, scene=False).ids > 0
             assert not np.any(hand & (clip.id_layer(t, hand=False).ids == sc.TARGET))
 
