@@ -9,8 +9,13 @@ whose `contact_frame` is closest to the ground truth's is graded:
   pair's two fingertips at the ground-truth contact frame (`fingertips_uv_contact`, else the
   sidecar's `hands` entry of that frame); success within 15 px.
 - rotation: `min(angle(R_pred, R_gt), angle(R_pred Rz(pi), R_gt))` degrees (jaw symmetry).
-- finger pair: exact match. Mask: IoU of the row's mask with `mask0.png` (the target in frame 0;
-  static until the lift). dz: |z_pred - z_gt| of `contact_xyz` (metres).
+- finger pair: exact match. Mask: IoU of the row's mask with the ground truth's mask of the row's
+  `pre_contact_frame` (`object_masks`, a `masks.npz` of per-frame masks: what of the rigid thing
+  that moves with the grasp is seen in that frame, the hand and arm hiding it too), else with
+  `mask0.png` (frame 0; the object is static until the lift). dz: |z_pred - z_gt| of `contact_xyz`
+  (metres).
+- precision: of all the rows of the clips with ground truth (not only the graded one), those whose
+  `contact_frame` is within 6 frames of the ground truth's (a real grasp, not a brush on the way).
 
 Missing values grade as failures: no contact_uv -> not within 15 px, no quaternion -> 180 deg,
 no mask -> IoU 0; a missing contact_xyz or contact_frame (or a missing mask0.png) is left out
@@ -28,7 +33,8 @@ import numpy as np
 import pyarrow.parquet as pq
 
 UV_TOLERANCE_PX = 15.0
-THRESHOLDS = {"yield": (">=", 0.90), "uv_within_15px": (">=", 0.95),
+TRUE_EVENT_FRAMES = 6  # a sample this close to the ground truth's contact frame is that grasp
+THRESHOLDS = {"yield": (">=", 0.90), "precision": (">=", 0.97), "uv_within_15px": (">=", 0.95),
               "rot_err_deg_median": ("<=", 3.0), "finger_pair_acc": (">=", 0.95),
               "mask_iou_median": (">=", 0.85), "dz_median_m": ("<=", 0.01)}
 # issue 5's targets for clips with given hands and no depth (contact_xyz at the hand's scale)
@@ -70,8 +76,23 @@ def load_ground_truth(videos_dir: str | Path) -> dict[str, dict]:
             gt["fingertips_uv_contact"] = _sidecar_tips(path.with_name(f"{stem}.json"),
                                                         int(gt["contact_frame"]))
         gt["_mask_path"] = path.with_name(gt.get("object_mask_frame0", f"{stem}.mask0.png"))
+        if gt.get("object_masks"):
+            gt["_masks_path"] = path.with_name(gt["object_masks"])
         out[stem] = gt
     return out
+
+
+def ground_truth_mask(gt: dict, frame: int | None = None) -> np.ndarray | None:
+    """(H, W) bool: the ground truth's object mask in ``frame`` (from ``object_masks`` where the
+    gt has them and the frame is in range), else mask0.png's; None when neither can be read."""
+    path = gt.get("_masks_path")
+    if path is not None and frame is not None and Path(path).exists():
+        with np.load(path) as z:
+            masks = z["masks"]
+        if 0 <= int(frame) < len(masks):
+            return masks[int(frame)].astype(bool)
+    mask = cv2.imread(str(gt["_mask_path"]), cv2.IMREAD_UNCHANGED)
+    return None if mask is None else mask > 127
 
 
 def _sidecar_tips(sidecar: Path, frame: int) -> dict | None:
@@ -146,7 +167,7 @@ def grade_row(row: dict, gt: dict) -> dict:
         if _present(row, "contact_uv") else None
     rot = rotation_error_deg(row["contact_quat_wxyz"], gt["contact_quat_wxyz"]) \
         if _present(row, "contact_quat_wxyz") else 180.0
-    gt_mask = cv2.imread(str(gt["_mask_path"]), cv2.IMREAD_UNCHANGED)
+    gt_mask = ground_truth_mask(gt, row.get("pre_contact_frame") if _present(row, "pre_contact_frame") else None)
     dz = abs(float(row["contact_xyz"][2]) - float(gt["contact_xyz"][2])) \
         if _present(row, "contact_xyz") else None
     frame_err = abs(int(row["contact_frame"]) - int(gt["contact_frame"])) \
@@ -156,7 +177,7 @@ def grade_row(row: dict, gt: dict) -> dict:
             "uv_dist_px": uv_px, "uv_within_15px": uv_px is not None and uv_px <= UV_TOLERANCE_PX,
             "rot_err_deg": rot, "finger_pair": row.get("finger_pair"),
             "finger_pair_gt": gt["finger_pair"], "finger_pair_ok": row.get("finger_pair") == gt["finger_pair"],
-            "mask_iou": None if gt_mask is None else mask_iou(_decode_mask(row.get("mask")), gt_mask > 127),
+            "mask_iou": None if gt_mask is None else mask_iou(_decode_mask(row.get("mask")), gt_mask),
             "dz_m": dz}
 
 
@@ -179,7 +200,8 @@ def profile_for(dataset_rows: list[dict]) -> str:
 
 def score_dataset(dataset_rows: list[dict], videos_dir: str | Path, profile: str | None = None) -> dict:
     """Metrics, per-clip details and pass/fail against the thresholds of ``profile`` (default:
-    :func:`profile_for` the rows), overall and per object kind and grasp kind (see module doc)."""
+    :func:`profile_for` the rows), overall and per object kind and grasp kind, and (for clips whose
+    gt.json says so) per hand path and for the clips whose hand passes over a distractor."""
     profile = profile or profile_for(dataset_rows)
     thresholds = PROFILES[profile]
     gts = load_ground_truth(videos_dir)
@@ -195,7 +217,9 @@ def score_dataset(dataset_rows: list[dict], videos_dir: str | Path, profile: str
         best = min(rows, key=lambda r: (abs(int(r["contact_frame"]) - int(gt["contact_frame"]))
                                         if _present(r, "contact_frame") else 1 << 30,
                                         str(r.get("sample_id"))))
-        details.append({"clip": stem, "samples": len(rows), **grade_row(best, gt)})
+        true = sum(_present(r, "contact_frame") and abs(int(r["contact_frame"]) - int(gt["contact_frame"]))
+                   <= TRUE_EVENT_FRAMES for r in rows)
+        details.append({"clip": stem, "samples": len(rows), "true_samples": true, **grade_row(best, gt)})
     for d in details:
         gt = gts[d["clip"]]
         d["kind"] = str(gt.get("object_kind") or gt.get("object") or "unknown")
@@ -209,6 +233,11 @@ def score_dataset(dataset_rows: list[dict], videos_dir: str | Path, profile: str
     for d in details:
         groups[d["kind"]].append(d)
         groups["functional part" if d["functional_part"] else "whole object"].append(d)
+        gt = gts[d["clip"]]
+        if gt.get("hand_path"):  # synthetic clips: where the hand came from, what it passed over
+            groups[f"hand path {gt['hand_path']}"].append(d)
+        if gt.get("passes_over"):
+            groups["passes over"].append(d)
     report["by_kind"] = {name: _figures(ds) for name, ds in sorted(groups.items())}
     return report
 
@@ -227,6 +256,8 @@ def _figures(details: list[dict]) -> dict:
     return {
         "clips": len(details), "clips_with_samples": len(graded),
         "yield": len(graded) / len(details) if details else 0.0,
+        "precision": (sum(d["true_samples"] for d in graded) / sum(d["samples"] for d in graded)) if graded else None,
+        "false_samples": sum(d["samples"] - d["true_samples"] for d in graded),
         "uv_within_15px": _mean(d["uv_within_15px"] for d in graded),
         "rot_err_deg_median": _median(d["rot_err_deg"] for d in graded),
         "finger_pair_acc": _mean(d["finger_pair_ok"] for d in graded),
@@ -256,9 +287,10 @@ def format_score(report: dict) -> str:
                      f"{'PASS' if report['passed'][key] else 'FAIL':>7}")
     lines.append(f"{'contact_frame_abs_err_median':<30}{num(report['contact_frame_abs_err_median'], '.1f'):>10}")
     lines.append(f"overall: {'PASS' if report['all_passed'] else 'FAIL'}")
-    lines.append(f"{'by kind':<18}{'clips':>6}{'yield':>7}{'uv15':>7}{'rot':>7}{'pair':>7}{'iou':>7}{'dz_m':>8}")
+    lines.append(f"{'by kind':<18}{'clips':>6}{'yield':>7}{'prec':>7}{'uv15':>7}{'rot':>7}{'pair':>7}{'iou':>7}{'dz_m':>8}")
     for name, f in report["by_kind"].items():
-        lines.append(f"{name:<18}{f['clips']:>6}{num(f['yield'], '.2f'):>7}{num(f['uv_within_15px'], '.2f'):>7}"
+        lines.append(f"{name:<18}{f['clips']:>6}{num(f['yield'], '.2f'):>7}{num(f['precision'], '.2f'):>7}"
+                     f"{num(f['uv_within_15px'], '.2f'):>7}"
                      f"{num(f['rot_err_deg_median'], '.2f'):>7}{num(f['finger_pair_acc'], '.2f'):>7}"
                      f"{num(f['mask_iou_median'], '.2f'):>7}{num(f['dz_median_m'], '.4f'):>8}")
     lines.append(f"{'clip':<14}{'frame/gt':>10}{'uv_px':>8}{'rot_deg':>9}  {'pair (gt)':<28}"
@@ -270,5 +302,6 @@ def format_score(report: dict) -> str:
         pair = f"{d['finger_pair']} ({d['finger_pair_gt']})"
         lines.append(f"{d['clip']:<14}{str(d['contact_frame']) + '/' + str(d['contact_frame_gt']):>10}"
                      f"{num(d['uv_dist_px'], '.1f'):>8}{num(d['rot_err_deg'], '.2f'):>9}  {pair:<28}"
-                     f"{num(d['mask_iou'], '.2f'):>6}{num(d['dz_m'], '.4f'):>8}")
+                     f"{num(d['mask_iou'], '.2f'):>6}{num(d['dz_m'], '.4f'):>8}"
+                     + (f"  {d['samples'] - d['true_samples']} false sample(s)" if d["samples"] > d["true_samples"] else ""))
     return "\n".join(lines)
