@@ -4,7 +4,9 @@
 stands above it, cut at depth discontinuities, and take the connected region that two of the
 fingertips at I_c reach (projected into I_p: the camera is taken as static between I_p and I_c,
 as in the paper). A region larger than anything a hand grasps whole is a fixture (a cabinet): its
-handle is what stands out of the face around the grasp (a plane the grasp is in front of). The
+handle is what stands out of the face around the grasp (a plane the grasp is in front of), and the
+mask is the rigid thing that moves with the grasp: the handle with the part of that face it is
+mounted on (the drawer front, cut from the cabinet at the depth jumps around it). The
 region then grows into its low rim, and GrabCut on colour decides only the pixels whose depth is
 unknown. The hand, seen in I_p, is always excluded.
 
@@ -112,6 +114,54 @@ def touched_component(candidate: np.ndarray, area: np.ndarray, points: np.ndarra
     return best
 
 
+def _floats(heights: np.ndarray, above_m: float) -> bool:
+    """Whether a region whose points stand ``heights`` (N,) metres above the support does not reach
+    down to it (its lowest points, the 2nd percentile, are ``above_m`` up): a part held by something."""
+    return len(heights) > 0 and float(np.percentile(heights, 2)) >= above_m
+
+
+def near_components(candidate: np.ndarray, points: np.ndarray, region: np.ndarray, within_m: float, fx: float,
+                    accept=None) -> np.ndarray:
+    """(H, W) bool: the 4-connected components of ``candidate`` with a 3-D point (``points`` (H, W, 3))
+    within ``within_m`` of one of ``region``'s, and that ``accept(component mask)`` (when given);
+    ``fx`` pixels bounds how far in the image such a component can be."""
+    from scipy.spatial import cKDTree
+
+    ref = points[region]
+    if len(ref) == 0 or not candidate.any():
+        return np.zeros(region.shape, bool)
+    tree = cKDTree(ref[:: max(1, len(ref) // 4000)])
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(candidate.astype(np.uint8), connectivity=4)
+    # a component within_m away in 3-D comes within this many pixels of the region in the image
+    reach = int(np.ceil(fx * within_m / max(float(ref[:, 2].min()), 0.05))) + 2
+    zone = cv2.dilate(region.astype(np.uint8), np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)).astype(bool)
+    out = np.zeros(region.shape, bool)
+    for label in np.unique(labels[zone & candidate]):
+        x, y, w, h, area = stats[label]
+        if label == 0 or area < 5:
+            continue
+        window = (slice(y, y + h), slice(x, x + w))
+        part = labels[window] == label
+        pts = points[window][part]
+        if float(tree.query(pts[:: max(1, len(pts) // 2000)], k=1)[0].min()) > within_m:
+            continue
+        full = np.zeros(region.shape, bool)
+        full[window] = part
+        if accept is None or accept(full):
+            out |= full
+    return out
+
+def mounting_face(face: np.ndarray, handle: np.ndarray, px: int) -> np.ndarray:
+    """(H, W) bool: the 4-connected components of ``face`` (the pixels on the plane a handle stands
+    out of) that come within ``px`` pixels of ``handle``: the drawer front or door the handle is
+    mounted on. Its edges are depth jumps (a front stands proud of the cabinet, a gap runs
+    around it), so the cabinet face and the other drawers' fronts are other components."""
+    count, labels = cv2.connectedComponents(face.astype(np.uint8), connectivity=4)
+    near = cv2.dilate(handle.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)).astype(bool)
+    keep = np.unique(labels[near & face])
+    return np.isin(labels, keep[keep > 0])
+
+
 def grow_into(region: np.ndarray, allowed: np.ndarray, px: int) -> np.ndarray:
     """Extend ``region`` into ``allowed`` pixels connected to it within ``px`` pixels (hysteresis:
     the object's lowest rim stands less than ``min_height`` above the table)."""
@@ -120,6 +170,31 @@ def grow_into(region: np.ndarray, allowed: np.ndarray, px: int) -> np.ndarray:
     count, labels = cv2.connectedComponents(grown.astype(np.uint8), connectivity=4)
     keep = np.unique(labels[region])
     return np.isin(labels, keep[keep > 0])
+
+
+def moved_with_hand(context, cfg: MaskConfig, record: DepthRecord, hand_c: Hand, k: Intrinsics) -> np.ndarray | None:
+    """(H, W) bool at I_c: the pixels that move with the hand after contact (the hand's own
+    similarity motion carries them onto matching colour in a later frame g, and the image
+    there changed, so they are not static background), hand and forearm left out. None when
+    the hand does not move far enough within a second."""
+    c = record.contact_frame
+    hands = hands_by_frame(record, record.hand_side)
+    palm = palm_px(hand_c)
+    later = [f for f in sorted(hands) if c < f <= c + int(round(record.fps))]
+    shifts = {f: float(np.median(np.linalg.norm(hands[f].joints_uv - hand_c.joints_uv, axis=1))) for f in later}
+    far = [f for f in later if shifts[f] >= cfg.motion_shift_frac * palm]
+    g = far[0] if far else (later[-1] if later and shifts[later[-1]] >= 0.5 * cfg.motion_shift_frac * palm else None)
+    if g is None:
+        return None
+    m = hand_similarity(hand_c.joints_uv, hands[g].joints_uv)
+    if m is None:
+        return None
+    rgb_c = decode_rgb(record.rgb_c)
+    h, w = rgb_c.shape[:2]
+    went = moved_with(rgb_c, read_rgb_frames(context, record, [g])[g], m, cfg.motion_match_tol, cfg.motion_change_tol)
+    body = arm_and_hand(hand_c, (h, w), k.fx, 0.008, 6, 6.0) | arm_and_hand(hands[g], (h, w), k.fx, 0.008, 6, 6.0)
+    out = cv2.morphologyEx((went & ~body).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    return out.astype(bool) if out.sum() >= 20 else None
 
 
 @REGISTRY.register("depth-grabcut")
@@ -139,10 +214,11 @@ class DepthGrabCutMask(Backend):
         free = (depth > 0) & ~hand_p & ~depth_edges(depth, cfg.edge_jump_m)
         tips = self._tips_at_contact(record)
         grasp = self._grasp_area(tips, k, depth.shape)
-        region = touched_component(free & (height > cfg.min_height_m), grasp, points, tips, cfg.reach_m)
+        candidate = free & (height > cfg.min_height_m)
+        region = touched_component(candidate, grasp, points, tips, cfg.reach_m)
         if region is None:
             raise Reject("mask: no object above the support surface where the fingertips close (hidden or absent in I_p)")
-        region, height = self._peel_supporting_face(region, points, free, grasp, tips, height, k.fx)
+        region, height = self._with_what_it_is_part_of(region, candidate, points, free, grasp, tips, height, k, record)
         region = grow_into(region, free & (height > cfg.grow_height_m), cfg.grow_px)
         region = self._refine(region, depth, height, hand_p, decode_rgb(record.rgb_p))
         return [MaskRecord(**record.model_dump(), mask_p=encode_mask(region), mask_source=self.name)]
@@ -182,18 +258,67 @@ class DepthGrabCutMask(Backend):
         r = max(2, int(round(k.fx * self.config.seed_radius_m / max(float(tips[:, 2].mean()), 0.05))))
         return cv2.dilate(area, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
 
+    def _with_what_it_is_part_of(self, region: np.ndarray, candidate: np.ndarray, points: np.ndarray,
+                                 free: np.ndarray, grasp: np.ndarray, tips: np.ndarray, height: np.ndarray,
+                                 k: Intrinsics, record: DepthRecord) -> tuple[np.ndarray, np.ndarray]:
+        """The rigid thing that moves with the grasp, from the region the fingertips touch. A region
+        that floats above the support (a handle whose mounts the hand or the object itself hides) is
+        part of what stands within ``mount_m`` of it: a fixture, whose handle and front are peeled
+        off (:meth:`_peel_supporting_face`), or the object it belongs to (a mug's body). A region
+        that stands on the support takes the floating parts within ``attach_m`` of it (its handle,
+        cut off by depth jumps). Either may be mounted on the support surface itself, when that is a
+        drawer front filling the view (:meth:`_moving_mount`). The forearm in I_p is never a part."""
+        cfg = self.config
+        others = candidate & ~region & ~self._arm_pixels(record, k, region.shape)
+        floats = _floats(height[region], cfg.float_m)
+        if floats:
+            region = region | near_components(others, points, region, cfg.mount_m, k.fx)
+        peeled, peeled_height = self._peel_supporting_face(region, points, free, grasp, tips, height, k.fx)
+        if peeled is not region:
+            return peeled, peeled_height
+        if not floats:
+            region = region | near_components(others, points, region, cfg.attach_m, k.fx,
+                                              lambda part: _floats(height[part], cfg.float_m))
+        mount = self._moving_mount(region, free, height, record, k)
+        if mount is None:
+            return region, height
+        return region | mount, np.where(mount, np.maximum(height, cfg.min_height_m), height)
+
+    def _moving_mount(self, region: np.ndarray, free: np.ndarray, height: np.ndarray, record: DepthRecord,
+                      k: Intrinsics) -> np.ndarray | None:
+        """(H, W) bool: the part of the support surface the region is mounted on, when it moves with
+        the hand after contact (a handle on a drawer front that fills the view, so that the front is
+        the dominant plane): the support pixels next to the region, cut at the depth jumps around
+        them, at least ``mount_moving_frac`` of them moving with the hand. None otherwise (a table)."""
+        cfg = self.config
+        mount = mounting_face(free & (np.abs(height) < cfg.plane_inlier_m), region, cfg.mount_px)
+        hand_c = hands_by_frame(record, record.hand_side).get(record.contact_frame)
+        if mount.sum() < 50 or hand_c is None:
+            return None
+        went = moved_with_hand(self.context, cfg, record, hand_c, k)
+        if went is None:
+            return None
+        seen = mount & ~arm_and_hand(hand_c, mount.shape, k.fx, 0.008, 6, 6.0)
+        return mount if (went & seen).sum() >= cfg.mount_moving_frac * max(1, seen.sum()) else None
+
+    def _arm_pixels(self, record: DepthRecord, k: Intrinsics, shape) -> np.ndarray:
+        hand = hands_by_frame(record, record.hand_side).get(record.pre_contact_frame)
+        return arm_and_hand(hand, shape, k.fx, 0.008, 3, 6.0)  # the hand's own margin: a handle may be right there
+
     def _peel_supporting_face(self, region: np.ndarray, points: np.ndarray, free: np.ndarray, grasp: np.ndarray,
                               tips: np.ndarray, height: np.ndarray, fx: float) -> tuple[np.ndarray, np.ndarray]:
         """When the region is larger than anything a hand grasps whole (a cabinet), the region
         around the grasp is mostly one plane (a drawer front, a door) and the grasp sits in front of
-        that plane, the grasped object is what stands out of it (a handle
-        without a depth jump at its mounts). Returns the region and the (H, W) height map, metres,
-        above the surface that now supports it (the face, or the table as given)."""
+        that plane, the handle is what stands out of it (without a depth jump at its mounts) and
+        the rigid thing that moves with the grasp is the handle with the face it is mounted on
+        (:func:`mounting_face`: a drawer front, not the cabinet around it). Returns that region
+        and the (H, W) height map, metres, with the rest of the fixture at 0 (it supports the
+        grasped part, like the table)."""
         cfg = self.config
         pts = points[region]
         seen_area_m2 = float(np.sum(pts[:, 2] ** 2)) / fx ** 2  # each pixel covers (z / fx)^2
-        if len(pts) < 50 or seen_area_m2 < cfg.fixture_area_m2:
-            return region, height  # small enough to be grasped whole
+        if len(pts) < 50 or seen_area_m2 < cfg.fixture_area_m2 or np.percentile(height[region], 98) < cfg.fixture_height_m:
+            return region, height  # small or low enough to be grasped whole (a pan)
         touching = tips[[np.min(np.linalg.norm(pts[::4] - t, axis=1)) <= cfg.touch_m for t in tips]]
         if len(touching) < 2:
             return region, height
@@ -212,7 +337,9 @@ class DepthGrabCutMask(Backend):
         handle = touched_component(region & free & (above_face > cfg.min_height_m), grasp, points, tips, cfg.reach_m)
         if handle is None:
             return region, height
-        return handle, np.where(region, above_face, height)
+        moving = handle | mounting_face(region & free & (np.abs(above_face) < cfg.plane_inlier_m), handle,
+                                        cfg.mount_px)
+        return moving, np.where(region & ~moving, 0.0, height)
 
     def _refine(self, region: np.ndarray, depth: np.ndarray, height: np.ndarray, hand_p: np.ndarray,
                 rgb: np.ndarray) -> np.ndarray:
@@ -288,29 +415,7 @@ class MotionGrabCutMask(Backend):
         return out
 
     def _moved_with_hand(self, record: DepthRecord, hand_c: Hand, k: Intrinsics) -> np.ndarray | None:
-        """(H, W) bool at I_c: the pixels that move with the hand after contact (the hand's own
-        similarity motion carries them onto matching colour in a later frame g, and the image
-        there changed, so they are not static background), hand and forearm left out. None when
-        the hand does not move far enough within a second."""
-        cfg = self.config
-        c = record.contact_frame
-        hands = hands_by_frame(record, record.hand_side)
-        palm = palm_px(hand_c)
-        later = [f for f in sorted(hands) if c < f <= c + int(round(record.fps))]
-        shifts = {f: float(np.median(np.linalg.norm(hands[f].joints_uv - hand_c.joints_uv, axis=1))) for f in later}
-        far = [f for f in later if shifts[f] >= cfg.motion_shift_frac * palm]
-        g = far[0] if far else (later[-1] if later and shifts[later[-1]] >= 0.5 * cfg.motion_shift_frac * palm else None)
-        if g is None:
-            return None
-        m = hand_similarity(hand_c.joints_uv, hands[g].joints_uv)
-        if m is None:
-            return None
-        rgb_c = decode_rgb(record.rgb_c)
-        h, w = rgb_c.shape[:2]
-        went = moved_with(rgb_c, read_rgb_frames(self.context, record, [g])[g], m, cfg.motion_match_tol, cfg.motion_change_tol)
-        body = arm_and_hand(hand_c, (h, w), k.fx, 0.008, 6, 6.0) | arm_and_hand(hands[g], (h, w), k.fx, 0.008, 6, 6.0)
-        out = cv2.morphologyEx((went & ~body).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-        return out.astype(bool) if out.sum() >= 20 else None
+        return moved_with_hand(self.context, self.config, record, hand_c, k)
 
     def _grabcut(self, rgb: np.ndarray, tips: np.ndarray, moving: np.ndarray | None, hand_p: np.ndarray,
                  palm: float) -> np.ndarray | None:

@@ -35,6 +35,25 @@ def sample_object_points(gray: np.ndarray, mask: np.ndarray, n: int, rng: np.ran
     return pts.astype(np.float32)
 
 
+def sample_with_the_grasp(gray: np.ndarray, mask: np.ndarray, hand_c, n: int, seed: int) -> np.ndarray:
+    """Up to ``n`` (N, 2) object points (:func:`sample_object_points`); when the part of ``mask``
+    where the fingers close at I_c (the hull of the thumb/index/middle tips, a fifth of a palm wider)
+    is under a fifth of it, half of them there: a large moving part (a drawer front with its handle)
+    would otherwise leave few points between the fingertips."""
+    rng = np.random.default_rng(seed)
+    if hand_c is None:
+        return sample_object_points(gray, mask, n, rng)
+    window = np.zeros(mask.shape, np.uint8)
+    palm = max(float(np.linalg.norm(hand_c.joints_uv[0] - hand_c.joints_uv[9])), 1.0)
+    cv2.fillConvexPoly(window, cv2.convexHull(np.rint(hand_c.joints_uv[[4, 8, 12]]).astype(np.int32)), 1)
+    r = max(2, int(round(0.2 * palm)))
+    near = mask & cv2.dilate(window, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
+    if near.sum() < 4 or near.sum() >= 0.2 * mask.sum():
+        return sample_object_points(gray, mask, n, rng)
+    return np.vstack([sample_object_points(gray, mask, n - n // 2, rng),
+                      sample_object_points(gray, near, n // 2, np.random.default_rng(seed + 1))]).astype(np.float32)
+
+
 def fit_motion(src: np.ndarray, dst: np.ndarray, tol_px: float, previous: np.ndarray, min_points: int,
                extent: np.ndarray, min_points_rich: int) -> np.ndarray:
     """3x3 transform mapping src -> dst (N, 2 pixels) for the object's points.
@@ -136,7 +155,7 @@ class LucasKanadeTrack(Backend):
         if depths is not None:
             next(depths)
         prev = cv2.cvtColor(first, cv2.COLOR_RGB2GRAY)
-        start = sample_object_points(prev, decode_mask(record.mask_p), cfg.num_points, np.random.default_rng(cfg.seed))
+        start = sample_with_the_grasp(prev, decode_mask(record.mask_p), hands.get(c), cfg.num_points, cfg.seed)
         if len(start) == 0:
             raise Reject("track: no object points to track (empty mask)")
         z_start = sample_at(decode_depth(record.depth_p), start) if record.depth_p is not None else None

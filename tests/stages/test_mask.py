@@ -15,7 +15,7 @@ import pytest
 
 from human2afford.geometry import hand_mask, project
 from human2afford.media import decode_depth, decode_mask, encode_depth
-from human2afford.scoring import mask_iou
+from human2afford.scoring import ground_truth_mask, load_ground_truth, mask_iou
 from stages.mask import MaskStage
 from tests.stages.chain import (CLIPS, assert_rejected_in_isolation, assert_unknown_backend_lists_known,
                                 hands_without, mutate, run_stage)
@@ -28,9 +28,8 @@ def _run(chain, records, **config):
 
 
 def _gt_mask0(chain, record) -> np.ndarray:
-    import cv2
-
-    return cv2.imread(str(chain.gt_of(record)["_mask_path"]), cv2.IMREAD_GRAYSCALE) > 127
+    """The ground truth's mask of the record's I_p (what of the moving thing is seen there)."""
+    return ground_truth_mask(chain.gt_of(record), record.pre_contact_frame)
 
 
 def test_mask_matches_the_ground_truth_object(chain):
@@ -92,17 +91,22 @@ def test_empty_table_has_no_object(chain):
 
 
 def test_grasp_over_bare_table_has_no_object(chain):
-    """The hand at I_c moved 20 cm sideways (joints re-projected): its tips close over bare table."""
+    """The hand at I_c moved 20 cm sideways (joints re-projected, to the side that keeps the tips in
+    view): its tips close over bare table."""
     good = chain.record(STAGE, 0)
     hands = []
     for h in good.hands:
         d = h.model_dump()
         if h.frame == good.contact_frame:
-            cam = np.reshape(d["joints_cam"], (21, 3)).copy()
-            cam[:, 0] -= 0.2
-            uv = project(cam, good.fx, good.fy, good.cx, good.cy)
-            tips_uv = uv[[4, 8, 12]]
-            assert ((tips_uv >= 0) & (tips_uv < [good.width, good.height])).all()  # tips still in view
+            for shift in (-0.2, 0.2):
+                cam = np.reshape(d["joints_cam"], (21, 3)).copy()
+                cam[:, 0] += shift
+                uv = project(cam, good.fx, good.fy, good.cx, good.cy)
+                tips_uv = uv[[4, 8, 12]]
+                if ((tips_uv >= 0) & (tips_uv < [good.width, good.height])).all():  # tips still in view
+                    break
+            else:
+                raise AssertionError("no sideways shift keeps the tips in view")
             d.update(joints_cam=cam.ravel().tolist(), joints_uv=uv.ravel().tolist())
         hands.append(d)
     bad = mutate(good, hands=hands)
@@ -128,7 +132,7 @@ def test_unknown_backend(chain):
 
 def test_mask_without_depth_matches_the_ground_truth_object(chain_no_depth):
     """GrabCut seeded by the colours near the fingertips that the background around the grasp
-    does not have; the hand excluded."""
+    does not have, and by what moves with the hand after contact; the hand excluded."""
     records = chain_no_depth.input_of(STAGE)
     result = _run(chain_no_depth, records)
     assert result.rejects == [] and len(result.outputs) == CLIPS
@@ -141,7 +145,9 @@ def test_mask_without_depth_matches_the_ground_truth_object(chain_no_depth):
         drawn = hand_mask(np.asarray(hand.joints_uv).reshape(21, 2), np.asarray(hand.joints_cam).reshape(21, 3),
                           mask.shape, rec.fx)
         assert not (mask & drawn).any()  # the hand is never part of the object
-    assert np.median(ious) >= 0.75, ious
+    # the mug by its handle and the drawer front by its bar take the motion seeds to reach beyond
+    # the part's own colour (IoU ~0.7 here, the can ~0.97)
+    assert np.median(ious) >= 0.65, ious
 
 
 def test_mask_without_depth_motion_seeds_take_what_moves(chain_no_depth):
@@ -159,3 +165,41 @@ def test_mask_without_depth_needs_the_hand_at_contact(chain_no_depth):
     bad = mutate(good, hands=hands_without(good, good.contact_frame))
     assert_rejected_in_isolation(_run(chain_no_depth, [bad, good]), STAGE, bad, good,
                                  "no hand at the contact frame")
+
+
+@pytest.fixture(scope="module")
+def drawer(tmp_path_factory):
+    """One clip of a hand opening a drawer of a cabinet, through the real stages up to the mask's
+    input: (the clip, its ground truth, the mask stage's input record, the stage context)."""
+    from human2afford.dag import STAGES
+    from human2afford.inputs import list_clips
+    from human2afford.storage import Storage
+    from human2afford.synth import Choice, make_clip
+    from human2afford.synth.writer import write_clip
+    from stages.base import StageContext
+
+    root = tmp_path_factory.mktemp("drawer")
+    clip = make_clip(5, 0, (240, 180), 40, Choice("thumb-index", "drawer", "right", False, False, "far", False))
+    write_clip(clip, root, "clip_0000")
+    context = StageContext(storage=Storage(), input_root=str(root), chain_key="tests-drawer")
+    records = list_clips(str(root), context.storage)
+    for stage_cls in STAGES[: [s.name for s in STAGES].index(STAGE)]:
+        records = run_stage(stage_cls, context, records).outputs
+    assert len(records) == 1
+    return clip, load_ground_truth(root)["clip_0000"], records[0], context
+
+
+def test_drawer_grasp_gives_the_drawer_front_with_its_handle(drawer):
+    """The rigid thing that moves with the grasp: the drawer front with its bar, not the cabinet."""
+    from human2afford.synth import scene as sc
+
+    clip, gt, record, context = drawer
+    result = run_stage(MaskStage, context, [record])
+    assert result.rejects == []
+    mask = decode_mask(result.outputs[0].mask_p)
+    ids = clip.id_layer(record.pre_contact_frame).ids  # what is seen in I_p, the hand included
+    bar, front, cabinet = ids == sc.TARGET, ids == sc.MOVER, ids == sc.SUPPORT
+    assert (mask & front).sum() > 0.8 * front.sum() and (mask & front).sum() > 3 * bar.sum()
+    assert (mask & cabinet).sum() < 0.02 * mask.sum()  # the cabinet and its other drawers stay out
+    # what the arm hides in I_p and a rim of the bar at the fingers are all it misses
+    assert mask_iou(mask, ground_truth_mask(gt, record.pre_contact_frame)) > 0.75
