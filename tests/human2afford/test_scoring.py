@@ -205,3 +205,36 @@ def test_generated_clip_scores_perfectly(tmp_path):
     del gt["fingertips_uv_contact"]  # the sidecar's hand joints stand in
     (tmp_path / "clip_0000.gt.json").write_text(json.dumps(gt))
     assert score_dataset([row], tmp_path)["details"][0]["uv_dist_px"] < 0.01
+
+
+def test_precision_counts_every_sample_of_a_clip(videos):
+    """A sample 9 frames from the grasp (a brush on the way) is a false one, though not graded."""
+    rows = rows_from_gt(videos)
+    rows.append(dict(rows[0], sample_id="brush", contact_frame=rows[0]["contact_frame"] - 9))
+    rows.append(dict(rows[1], sample_id="late", contact_frame=rows[1]["contact_frame"] + 6))  # within 6: true
+    r = score_dataset(rows, videos)
+    assert r["precision"] == 5 / 6 and r["false_samples"] == 1 and not r["passed"]["precision"]
+    assert r["uv_within_15px"] == 1.0 and r["mask_iou_median"] == 1.0  # the closest rows are graded
+    assert "1 false sample(s)" in format_score(r)
+
+
+def test_mask_is_graded_against_the_pre_contact_frames_mask(videos):
+    """With per-frame masks (what is seen of the object, the hand hiding part of it) the row's mask
+    is compared with its I_p's; without a pre-contact frame, with mask0."""
+    gt_path = videos / "clip_0000.gt.json"
+    gt = json.loads(gt_path.read_text())
+    masks = np.zeros((60, H, W), bool)
+    masks[:] = cv2.imread(str(videos / gt["object_mask_frame0"]), cv2.IMREAD_UNCHANGED) > 0
+    ip = gt["contact_frame"] - 6
+    masks[ip, :, :25] = False  # a hand hides the left part in I_p
+    np.savez_compressed(videos / "clip_0000.masks.npz", masks=masks)
+    gt_path.write_text(json.dumps({**gt, "object_masks": "clip_0000.masks.npz"}))
+    rows = rows_from_gt(videos)
+    d = {x["clip"]: x for x in score_dataset(rows, videos)["details"]}
+    assert d["clip_0000"]["mask_iou"] < 0.8  # mask0's pixels that I_p does not show
+    rows[0]["mask"] = png(masks[ip])
+    d = {x["clip"]: x for x in score_dataset(rows, videos)["details"]}
+    assert d["clip_0000"]["mask_iou"] == 1.0
+    rows[0].pop("pre_contact_frame")
+    d = {x["clip"]: x for x in score_dataset(rows, videos)["details"]}
+    assert d["clip_0000"]["mask_iou"] < 0.8
