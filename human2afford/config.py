@@ -138,6 +138,7 @@ class MaskConfig(StageConfig):
     fixture_area_m2: float = Field(0.03, gt=0, description="a region seen larger than this is a fixture (cabinet, drawer): the object is its handle with the front it is mounted on")
     reach_m: float = Field(0.05, gt=0, description="the object must come this close to two of the fingertips at I_c")
     face_radius_m: float = Field(0.08, gt=0, description="the face a handle stands out of is fitted within this radius of the grasp")
+    behind_m: float = Field(0.15, ge=0, description="depth-grabcut: a fingertip up to this far behind the object's visible surface at its pixel (a grasp on the far side) touches it")
     float_m: float = Field(0.015, gt=0, description="depth-grabcut: a region whose lowest points stand this high above the support floats: it is part of something (a handle)")
     mount_m: float = Field(0.04, gt=0, description="depth-grabcut: a floating region is part of what stands within this distance (3-D) of it (a drawer front behind its bar, a mug's body)")
     attach_m: float = Field(0.015, gt=0, description="depth-grabcut: floating parts within this distance (3-D) of the object are its parts (a handle cut off by a depth jump)")

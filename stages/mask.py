@@ -96,18 +96,27 @@ def fill_holes(mask: np.ndarray) -> np.ndarray:
 
 
 def touched_component(candidate: np.ndarray, area: np.ndarray, points: np.ndarray, tips: np.ndarray,
-                      reach_m: float) -> np.ndarray | None:
+                      reach_m: float, tips_px: np.ndarray | None = None, behind_m: float = 0.0) -> np.ndarray | None:
     """Of the 4-connected components of ``candidate`` seen inside ``area``, the one the fingertips
     (T, 3) touch: smallest sum of the two nearest tips' 3-D distances to its (H, W, 3) points, both
-    within ``reach_m``. None when no component is that close (the object is hidden)."""
+    within ``reach_m``. With ``tips_px`` (T, 2) pixels, a tip that the component hides (its pixel on
+    the component, the tip up to ``behind_m`` behind the surface there: a grasp on the far side)
+    counts as just within reach. None when no component is that close (the object is hidden)."""
     count, labels = cv2.connectedComponents(candidate.astype(np.uint8), connectivity=4)
+    hidden_by = np.zeros(len(tips), int)
+    if tips_px is not None:
+        h, w = candidate.shape
+        for i, ((u, v), t) in enumerate(zip(np.rint(tips_px).astype(int), tips)):
+            if 0 <= u < w and 0 <= v < h and 0 < t[2] - points[v, u, 2] <= behind_m:
+                hidden_by[i] = labels[v, u]
     best, best_cost = None, np.inf
     for label in np.unique(labels[area & candidate]):
         if label == 0:
             continue
         pts = points[labels == label]
         pts = pts[:: max(1, len(pts) // 3000)]
-        dists = sorted(float(np.min(np.linalg.norm(pts - t, axis=1))) for t in tips)
+        dists = sorted(min(float(np.min(np.linalg.norm(pts - t, axis=1))),
+                           0.95 * reach_m if hidden_by[i] == label else np.inf) for i, t in enumerate(tips))
         cost = dists[0] + dists[1]
         if dists[1] <= reach_m and cost < best_cost:
             best, best_cost = labels == label, cost
@@ -215,7 +224,8 @@ class DepthGrabCutMask(Backend):
         tips = self._tips_at_contact(record)
         grasp = self._grasp_area(tips, k, depth.shape)
         candidate = free & (height > cfg.min_height_m)
-        region = touched_component(candidate, grasp, points, tips, cfg.reach_m)
+        region = touched_component(candidate, grasp, points, tips, cfg.reach_m,
+                                   project(tips, *k.as_tuple()), cfg.behind_m)
         if region is None:
             raise Reject("mask: no object above the support surface where the fingertips close (hidden or absent in I_p)")
         region, height = self._with_what_it_is_part_of(region, candidate, points, free, grasp, tips, height, k, record)

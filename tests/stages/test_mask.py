@@ -203,3 +203,22 @@ def test_drawer_grasp_gives_the_drawer_front_with_its_handle(drawer):
     assert (mask & cabinet).sum() < 0.02 * mask.sum()  # the cabinet and its other drawers stay out
     # what the arm hides in I_p and a rim of the bar at the fingers are all it misses
     assert mask_iou(mask, ground_truth_mask(gt, record.pre_contact_frame)) > 0.75
+
+
+def test_a_grasp_on_the_far_side_touches_the_object_that_hides_the_tips():
+    """Fingertips 8 cm behind a box's visible face (grasping its far end from behind) are out of
+    reach of every visible point, but their pixels lie on the box: it is the touched object."""
+    from stages.mask import touched_component
+
+    h, w, f = 60, 80, 100.0
+    v, u = np.mgrid[0:h, 0:w]
+    z = np.full((h, w), 0.5)
+    points = np.stack([(u - w / 2) * z / f, (v - h / 2) * z / f, z], axis=-1)
+    box = np.zeros((h, w), bool)
+    box[20:40, 30:50] = True
+    tips = np.array([[-0.01, 0.0, 0.58], [0.01, 0.0, 0.58], [0.1, 0.1, 0.6]])
+    tips_px = tips[:, :2] / tips[:, 2:] * f + [w / 2, h / 2]
+    assert touched_component(box, box, points, tips, 0.05) is None
+    found = touched_component(box, box, points, tips, 0.05, tips_px, behind_m=0.15)
+    assert found is not None and np.array_equal(found, box)
+    assert touched_component(box, box, points, tips, 0.05, tips_px, behind_m=0.05) is None  # too far behind
