@@ -160,12 +160,26 @@ def near_components(candidate: np.ndarray, points: np.ndarray, region: np.ndarra
             out |= full
     return out
 
-def mounting_face(face: np.ndarray, handle: np.ndarray, px: int) -> np.ndarray:
+def mounting_face(face: np.ndarray, handle: np.ndarray, px: int, points: np.ndarray | None = None,
+                  plane: np.ndarray | None = None, k: tuple[float, float, float, float] | None = None) -> np.ndarray:
     """(H, W) bool: the 4-connected components of ``face`` (the pixels on the plane a handle stands
-    out of) that come within ``px`` pixels of ``handle``: the drawer front or door the handle is
-    mounted on. Its edges are depth jumps (a front stands proud of the cabinet, a gap runs
-    around it), so the cabinet face and the other drawers' fronts are other components."""
+    out of) that the handle is mounted on: with the handle's (H, W, 3) ``points``, the ``plane``
+    [n, d] and intrinsics ``k`` given, those that hold the feet of the handle's points on the plane
+    (seen from above, a bar standing out of a drawer front overlaps the front below it in the image);
+    else those within ``px`` pixels of ``handle``. Its edges are depth jumps (a front stands proud of
+    the cabinet, a gap runs around it), so the cabinet face and the other drawers' fronts are other
+    components."""
     count, labels = cv2.connectedComponents(face.astype(np.uint8), connectivity=4)
+    if points is not None and plane is not None and k is not None:
+        pts = points[handle]
+        feet = pts - (pts @ plane[:3] + plane[3])[:, None] * plane[:3]
+        uv = np.rint(project(feet, *k)).astype(int)
+        h, w = face.shape
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        votes = np.bincount(labels[uv[ok, 1], uv[ok, 0]], minlength=count)
+        votes[0] = 0
+        if votes.sum() >= 10:
+            return np.isin(labels, np.nonzero(votes >= 0.25 * votes.max())[0])
     near = cv2.dilate(handle.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)).astype(bool)
     keep = np.unique(labels[near & face])
     return np.isin(labels, keep[keep > 0])
@@ -283,7 +297,7 @@ class DepthGrabCutMask(Backend):
         floats = _floats(height[region], cfg.float_m)
         if floats:
             region = region | near_components(others, points, region, cfg.mount_m, k.fx)
-        peeled, peeled_height = self._peel_supporting_face(region, points, free, grasp, tips, height, k.fx)
+        peeled, peeled_height = self._peel_supporting_face(region, points, free, grasp, tips, height, k)
         if peeled is not region:
             return peeled, peeled_height
         if not floats:
@@ -316,7 +330,7 @@ class DepthGrabCutMask(Backend):
         return arm_and_hand(hand, shape, k.fx, 0.008, 3, 6.0)  # the hand's own margin: a handle may be right there
 
     def _peel_supporting_face(self, region: np.ndarray, points: np.ndarray, free: np.ndarray, grasp: np.ndarray,
-                              tips: np.ndarray, height: np.ndarray, fx: float) -> tuple[np.ndarray, np.ndarray]:
+                              tips: np.ndarray, height: np.ndarray, k: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
         """When the region is larger than anything a hand grasps whole (a cabinet), the region
         around the grasp is mostly one plane (a drawer front, a door) and the grasp sits in front of
         that plane, the handle is what stands out of it (without a depth jump at its mounts) and
@@ -326,7 +340,7 @@ class DepthGrabCutMask(Backend):
         grasped part, like the table)."""
         cfg = self.config
         pts = points[region]
-        seen_area_m2 = float(np.sum(pts[:, 2] ** 2)) / fx ** 2  # each pixel covers (z / fx)^2
+        seen_area_m2 = float(np.sum(pts[:, 2] ** 2)) / k.fx ** 2  # each pixel covers (z / fx)^2
         if len(pts) < 50 or seen_area_m2 < cfg.fixture_area_m2 or np.percentile(height[region], 98) < cfg.fixture_height_m:
             return region, height  # small or low enough to be grasped whole (a pan)
         touching = tips[[np.min(np.linalg.norm(pts[::4] - t, axis=1)) <= cfg.touch_m for t in tips]]
@@ -348,7 +362,7 @@ class DepthGrabCutMask(Backend):
         if handle is None:
             return region, height
         moving = handle | mounting_face(region & free & (np.abs(above_face) < cfg.plane_inlier_m), handle,
-                                        cfg.mount_px)
+                                        cfg.mount_px, points, face, k.as_tuple())
         return moving, np.where(region & ~moving, 0.0, height)
 
     def _refine(self, region: np.ndarray, depth: np.ndarray, height: np.ndarray, hand_p: np.ndarray,

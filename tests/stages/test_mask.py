@@ -222,3 +222,26 @@ def test_a_grasp_on_the_far_side_touches_the_object_that_hides_the_tips():
     found = touched_component(box, box, points, tips, 0.05, tips_px, behind_m=0.15)
     assert found is not None and np.array_equal(found, box)
     assert touched_component(box, box, points, tips, 0.05, tips_px, behind_m=0.05) is None  # too far behind
+
+
+def test_the_mounting_face_holds_the_handles_feet_not_whatever_it_overlaps():
+    """Seen from above, a bar standing out of the upper drawer's front overlaps the lower front in
+    the image; the front it is mounted on is the one under the feet of its points on the plane."""
+    from stages.mask import mounting_face
+
+    h, w, f = 60, 80, 100.0
+    k = (f, f, w / 2, h / 2)
+    face = np.zeros((h, w), bool)
+    face[2:29, 5:75] = True   # upper front
+    face[32:58, 5:75] = True  # lower front, the gap between them a depth jump
+    handle = np.zeros((h, w), bool)
+    handle[27:35, 30:50] = True
+    points = np.zeros((h, w, 3))
+    v, u = np.nonzero(handle)
+    z = 0.47  # 3 cm in front of the plane z = 0.5, standing over row 15 of the upper front
+    points[v, u] = np.stack([(u - w / 2) * 0.5 / f, np.full(len(u), (15 - h / 2) * 0.5 / f), np.full(len(u), z)], 1)
+    plane = np.array([0.0, 0.0, -1.0, 0.5])  # n . x + d = height in front of it, camera side positive
+    upper = np.zeros((h, w), bool)
+    upper[2:29, 5:75] = True
+    assert np.array_equal(mounting_face(face, handle, 4, points, plane, k), upper)
+    assert np.array_equal(mounting_face(face, handle, 4), face)  # by adjacency alone: both fronts
