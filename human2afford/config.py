@@ -143,7 +143,7 @@ class MaskConfig(StageConfig):
     mount_m: float = Field(0.04, gt=0, description="depth-grabcut: a floating region is part of what stands within this distance (3-D) of it (a drawer front behind its bar, a mug's body)")
     attach_m: float = Field(0.015, gt=0, description="depth-grabcut: floating parts within this distance (3-D) of the object are its parts (a handle cut off by a depth jump)")
     fixture_height_m: float = Field(0.12, gt=0, description="depth-grabcut: a fixture also stands this tall above the support (a wide pan is grasped whole)")
-    mount_moving_frac: float = Field(0.3, gt=0, le=1, description="depth-grabcut: the support surface a small grasped part stands on is taken with it (a drawer front that fills the view) when this fraction of it moves with the hand after contact")
+    mount_moving_frac: float = Field(0.15, gt=0, le=1, description="depth-grabcut: the support surface a small grasped part stands on is taken with it (a drawer front that fills the view) when this fraction of it moves with the hand after contact (measured: fronts 0.22-0.34, tables under 0.01)")
     mount_px: int = Field(4, ge=1, description="depth-grabcut: the parts of that face within this many pixels of the handle are what it is mounted on (a drawer front), taken with it")
     seed_radius_m: float = Field(0.015, gt=0)
     grabcut_iters: int = Field(3, ge=0, description="0 disables the colour refinement")
