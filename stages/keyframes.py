@@ -285,6 +285,7 @@ class SidecarKeyframes(Backend):
         pre: list[int | None] = [None] * len(events)
         no_view: list[str] = []
         left = self._left_frames(hands, events)
+        next_c = {i: min(c2 for c2, s2 in events[i + 1:] if s2 == events[i][1]) for i in left}
         at_c: dict[int, np.ndarray] = {}
         after: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         window: dict[int, np.ndarray] = {}
@@ -307,12 +308,16 @@ class SidecarKeyframes(Backend):
                     except Reject as e:
                         no_view.append(str(e))
                     seen[i] = {}
-                if left.get(i) == f:
-                    after[i] = (depth[region][patches[i]], covered[region][patches[i]])
+                if left.get(i) is not None and i not in after and left[i] <= f < next_c[i]:
+                    # the first frame after the hand left in which the patch is seen again
+                    seen_now = (depth[region][patches[i]], covered[region][patches[i]])
+                    if self._visible(at_c[i][patches[i]], *seen_now):
+                        after[i] = seen_now
             later = [self._earliest(record, c) for c, _ in events if c > f]
             for g in [g for g in window if not later or g < min(later)]:
                 del window[g]
-        brushed = {i for i in left if self._brushed(at_c[i][patches[i]] if i in at_c else None, after.get(i))}
+        brushed = {i for i in left if self._brushed(at_c[i][patches[i]] if i in at_c else None, after.get(i),
+                                                    left[i] is not None)}
         return pre, brushed, no_view
 
     def _left_frames(self, hands: dict[str, dict[int, Hand]], events: list[tuple[int, str]]) -> dict[int, int | None]:
@@ -329,18 +334,24 @@ class SidecarKeyframes(Backend):
                 hands[side][f].joints_cam[list(TIP_IDS)] - tips_c, axis=1)) >= self.config.leave_m), None)
         return out
 
-    def _brushed(self, at_c: np.ndarray | None, after: tuple[np.ndarray, np.ndarray] | None) -> bool:
+    def _visible(self, at_c: np.ndarray, depth: np.ndarray, covered: np.ndarray) -> bool:
+        """Whether enough of the contact patch ((R,) remembered at contact, and now) is in sight
+        to judge whether the object moved: a third of it with depth, outside the hand."""
+        return int(((at_c > 0) & (depth > 0) & ~covered).sum()) >= max(3, 0.3 * len(at_c))
+
+    def _brushed(self, at_c: np.ndarray | None, after: tuple[np.ndarray, np.ndarray] | None, left: bool) -> bool:
         """Whether a touch that another touch of the same hand follows was no grasp: the hand left
         and the contact patch (``at_c``, (R,) metres remembered at contact) still holds the same
-        surface (``after``: depth and hand cover there once the hand had left), or the hand never
-        left (the later touch is the settled grasp of the same object). A grasped object goes
-        with the hand; a brushed or passed-over one stays where it was."""
-        if at_c is None or after is None:
+        surface (``after``: depth and hand cover there in the first frame after the hand left in
+        which the patch is in sight again), or the hand never ``left`` (the later touch is the
+        settled grasp of the same object). A grasped object goes with the hand; a brushed or
+        passed-over one stays where it was. No frame with the patch in sight: no evidence, kept."""
+        if not left or at_c is None:
             return True
+        if after is None:
+            return False
         depth, covered = after
         usable = (at_c > 0) & (depth > 0) & ~covered
-        if usable.sum() < max(3, 0.3 * len(at_c)):
-            return False  # the patch is out of sight: no evidence either way, keep the event
         moved = np.abs(depth[usable] - at_c[usable]) > self.config.static_tol_m * 2
         return bool(moved.mean() < self.config.moved_fraction_min)
 

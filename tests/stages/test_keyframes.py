@@ -285,13 +285,14 @@ def test_a_touch_is_a_brush_when_the_patch_stays_as_it_was_after_the_hand_left(c
     kf = _sidecar_backend(chain)
     at_c = np.full(40, 0.60, np.float32)
     free = np.zeros(40, bool)
-    assert kf._brushed(at_c, (at_c + 0.001, free))  # the surface is still there: a brush
-    assert not kf._brushed(at_c, (at_c + 0.05, free))  # the object went with the hand: a grasp
+    assert kf._brushed(at_c, (at_c + 0.001, free), True)  # the surface is still there: a brush
+    assert not kf._brushed(at_c, (at_c + 0.05, free), True)  # the object went with the hand: a grasp
     half = at_c.copy()
     half[:20] += 0.05
-    assert not kf._brushed(at_c, (half, free))  # half of it changed (>= moved_fraction_min)
-    assert not kf._brushed(at_c, (at_c, np.ones(40, bool)))  # hidden by the hand: no evidence, kept
-    assert kf._brushed(at_c, None)  # the hand never left before touching again: superseded
+    assert not kf._brushed(at_c, (half, free), True)  # half of it changed (>= moved_fraction_min)
+    assert not kf._brushed(at_c, None, True)  # never in sight again after the hand left: no evidence, kept
+    assert kf._brushed(at_c, None, False)  # the hand never left before touching again: superseded
+    assert kf._visible(at_c, at_c, free) and not kf._visible(at_c, at_c, np.ones(40, bool))
 
 
 def test_left_frames_only_for_touches_the_same_hand_follows(chain):
