@@ -217,15 +217,18 @@ class SidecarKeyframes(Backend):
         cfg = self.config
         events = []
         speed_m, motion_m = cfg.rest_speed_m, cfg.rest_motion_m
+        window = 1
         if joint_noise_m(hands) > cfg.joint_noise_m:
             # noisy joints: averaged before the rest test (touching is still judged on the raw ones),
-            # and the limits raised to their noise floor; clean joints are not averaged, since
-            # averaging delays the first resting frame by one
+            # tested over a window of rest_frames (slow closing adds up over it, noise does not),
+            # with the limits raised to the noise floor; clean joints keep the frame-to-frame test,
+            # since averaging delays the first resting frame by one
             hands = smooth(hands, cfg.smooth_frames)
-            speed_m, motion_m = self._rest_limits(hands)
+            window = cfg.rest_frames
+            speed_m, motion_m = self._rest_limits(hands, window)
         for spell in _runs([f for f in sorted(states) if states[f].contact]):
-            steps = {f: (shape_change(hands[f], hands[f + 1]), tip_motion(hands[f], hands[f + 1]))
-                     for f in range(spell[0] - cfg.rest_frames, spell[-1] + 1) if f in hands and f + 1 in hands}
+            steps = {f: self._change_over(hands, f, window)
+                     for f in range(spell[0] - cfg.rest_frames, spell[-1] + 1) if f in hands and f + window in hands}
             changing = {f for f, (shape, _) in steps.items() if shape > speed_m}
             resting = [f for f in spell if f in steps and f not in changing and steps[f][1] <= motion_m]
             runs = _runs(resting)
@@ -241,18 +244,25 @@ class SidecarKeyframes(Backend):
             events.append(preferred[0][0])
         return events
 
-    def _rest_limits(self, hands: dict[int, Hand]) -> tuple[float, float]:
+    @staticmethod
+    def _change_over(hands: dict[int, Hand], f: int, window: int) -> tuple[float, float]:
+        """(shape change, fingertip motion), metres: the largest from frame f to any of the next
+        ``window`` frames (those present)."""
+        later = [hands[g] for g in range(f + 1, f + window + 1) if g in hands]
+        return (max(shape_change(hands[f], h) for h in later), max(tip_motion(hands[f], h) for h in later))
+
+    def _rest_limits(self, hands: dict[int, Hand], window: int = 1) -> tuple[float, float]:
         """(shape change, fingertip motion) per frame, metres, below which the hand is at rest:
         ``rest_speed_m`` and ``rest_motion_m``, each raised to ``noise_factor`` times the joints'
         own noise floor (the 10th percentile of their frame-to-frame changes: a hand is still in
         at least a tenth of a clip) when that is larger. Annotated joints jitter by a millimetre or
         two (triangulation, fitting), which alone exceeds a fixed limit in most frames."""
         cfg = self.config
-        pairs = [(hands[f], hands[f + 1]) for f in sorted(hands) if f + 1 in hands]
-        if len(pairs) < 10:
+        changes = [self._change_over(hands, f, window) for f in sorted(hands) if f + window in hands]
+        if len(changes) < 10:
             return cfg.rest_speed_m, cfg.rest_motion_m
-        shape = np.percentile([shape_change(a, b) for a, b in pairs], 10)
-        motion = np.percentile([tip_motion(a, b) for a, b in pairs], 10)
+        shape = np.percentile([c[0] for c in changes], 10)
+        motion = np.percentile([c[1] for c in changes], 10)
         return max(cfg.rest_speed_m, cfg.noise_factor * float(shape)), max(cfg.rest_motion_m, cfg.noise_factor * float(motion))
 
     def _contact_region(self, record: ClipRecord, hand_c: Hand, state: FrameState, k: Intrinsics,
