@@ -171,7 +171,9 @@ def _rss_runs(work: Path, opts: BenchOptions, log) -> dict:
     for name, frames in (("short", opts.short_frames), ("long", opts.long_frames)):
         clips = work / f"rss_{name}"
         if not clips.exists() and name == "short":
-            _synth(clips, 1, opts.seed, opts.size, frames, log)
+            # a plain grasp from afar (--mix simple): the clip must reach every stage to say
+            # what each costs in memory, and the kitchen mix may draw one that keyframes rejects
+            _synth(clips, 1, opts.seed, opts.size, frames, log, mix="simple")
         elif not clips.exists():
             log(f"holding the short clip's first frame for {frames - opts.short_frames} frames into {clips} ...")
             hold_start(work / "rss_short", clips, frames)
@@ -228,11 +230,12 @@ def hold_start(src: Path, dst: Path, frames: int) -> Path:
     return dst
 
 
-def _synth(out: Path, clips: int, seed: int, size: tuple[int, int], frames: int | None, log) -> Path:
+def _synth(out: Path, clips: int, seed: int, size: tuple[int, int], frames: int | None, log,
+           mix: str = "kitchen") -> Path:
     from human2afford.synth import generate
 
     log(f"synthesising {clips} clip(s) ({frames or 'default'} frames) into {out} ...")
-    generate(out, clips, seed, size, frames=frames, workers=min(2, clips))
+    generate(out, clips, seed, size, frames=frames, workers=min(2, clips), mix=mix)
     return out
 
 

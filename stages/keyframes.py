@@ -410,7 +410,7 @@ class SidecarKeyframes(Backend):
 class HandCover:
     """(H, W) bool per frame: every annotated hand, widened by ``clearance_m``. Both depth passes
     of the sidecar backend ask for the same frames, so each is drawn once and kept as its bounding
-    box crop (a hand covers a small part of the frame: a 60 s clip keeps a few MB, not GBs)."""
+    box crop, packed to a bit a pixel (a 60 s clip keeps a few MB, not GBs)."""
 
     def __init__(self, hands: dict[str, dict[int, Hand]], shape: tuple[int, int], fx: float,
                  finger_radius_m: float, clearance_m: float):
@@ -424,11 +424,11 @@ class HandCover:
         covered = np.zeros(self.shape, bool)
         crop = self._crops[f]
         if crop is not None:
-            y0, x0, patch = crop
-            covered[y0:y0 + patch.shape[0], x0:x0 + patch.shape[1]] = patch
+            y0, x0, (h, w), bits = crop
+            covered[y0:y0 + h, x0:x0 + w] = np.unpackbits(bits, count=h * w).reshape(h, w).astype(bool)
         return covered
 
-    def _draw(self, f: int) -> tuple[int, int, np.ndarray] | None:
+    def _draw(self, f: int) -> tuple[int, int, tuple[int, int], np.ndarray] | None:
         drawn = [hand_silhouette(by_frame[f], self.shape, self.fx, self.finger_radius_m, self.clearance_m)
                  for by_frame in self.hands.values() if f in by_frame]
         if not drawn:
@@ -437,7 +437,8 @@ class HandCover:
         ys, xs = np.nonzero(covered.any(axis=1))[0], np.nonzero(covered.any(axis=0))[0]
         if not len(ys):
             return None
-        return int(ys[0]), int(xs[0]), covered[ys[0]:ys[-1] + 1, xs[0]:xs[-1] + 1].copy()
+        patch = covered[ys[0]:ys[-1] + 1, xs[0]:xs[-1] + 1]
+        return int(ys[0]), int(xs[0]), patch.shape, np.packbits(patch)  # a bit a pixel
 
 
 # ---------------------------------------------------------------- the pixel path (no depth)
