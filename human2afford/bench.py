@@ -13,7 +13,7 @@ What runs, in order (each full run into a fresh output folder):
    process (the runner records it in every marker), long over short (``rss_60s_vs_5s``);
 5. decode only: every frame of the same clips decoded to RGB as ingest does (``decode_fps``).
 
-Walls are medians over the repeats (the machine may be shared; ``load`` records the load
+Walls are medians over the repeats, each set after one untimed warm-up run (the machine may be shared; ``load`` records the load
 average before and after). The JSON keys of conventions.md ("h2a bench --json") are at the top
 level, the raw figures beside them.
 """
@@ -127,6 +127,12 @@ def _run(videos: Path, out: Path, executor: str, workers: int, shard_size: int) 
 
 
 def _repeat(opts: BenchOptions, name: str, one, work: Path, log) -> list[dict]:
+    """``repeats`` timed runs after one untimed warm-up run: the first run in a process (or on
+    fresh Ray workers) pays the imports and the workers' start, which a long run pays once."""
+    warm = work / "runs" / f"{name}-warmup"
+    if warm.exists():
+        raise ConfigError(f"{warm} exists: give a fresh --work folder")
+    log(f"{name} warm-up run: {one(warm)['wall_s']:.1f} s (not counted)")
     runs = []
     for i in range(opts.repeats):
         out = work / "runs" / f"{name}-{i}"
