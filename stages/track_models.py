@@ -26,9 +26,9 @@ from human2afford.config import CoTrackerConfig, TrackConfig
 from human2afford.media import decode_mask
 from schemas import PoseRecord, TrackRecord
 from stages.base import Reject
-from stages.common import iter_rgb_frames
+from stages.common import hands_by_frame, iter_rgb_frames
 from stages.models import ModelBackend, hub_missing, load_hub_model, missing_path
-from stages.track import REGISTRY, sample_object_points
+from stages.track import REGISTRY, sample_with_the_grasp
 
 
 def requery(tracks: np.ndarray, visible: np.ndarray, start: int, stop: int) -> np.ndarray:
@@ -115,7 +115,8 @@ class CoTracker3Track(ModelBackend):
             raise Reject(f"track: {c - p} frames between I_p and I_c; at most {cfg.max_frames_chained} tracked")
         video = np.stack([rgb for _, rgb in iter_rgb_frames(self.context, record, range(p, c + 1))])
         gray = cv2.cvtColor(video[0], cv2.COLOR_RGB2GRAY)
-        start = sample_object_points(gray, decode_mask(record.mask_p), cfg.num_points, np.random.default_rng(cfg.seed))
+        hand_c = hands_by_frame(record, record.hand_side).get(c)
+        start = sample_with_the_grasp(gray, decode_mask(record.mask_p), hand_c, cfg.num_points, cfg.seed)  # as lk
         if len(start) == 0:
             raise Reject("track: no object points to track (empty mask)")
         return [(video, start)]
