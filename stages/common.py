@@ -151,11 +151,10 @@ FRAME_CACHE = FrameCache(max_bytes=192 * 2 ** 20)
 def _cached(kind: str, uri: str, decode, frames) -> Iterator[tuple[int, np.ndarray]]:
     """Yield the wanted frames in increasing order, from the cache where kept, else decoded
     (one sequential decode through the missing ones)."""
-    wanted = sorted(set(int(f) for f in frames))
-    missing = [f for f in wanted if FRAME_CACHE.get(kind, uri, f) is None]
+    kept = {f: FRAME_CACHE.get(kind, uri, f) for f in sorted(set(int(f) for f in frames))}
+    missing = [f for f, image in kept.items() if image is None]
     decoded = decode(missing) if missing else iter(())
-    for f in wanted:
-        image = FRAME_CACHE.get(kind, uri, f)
+    for f, image in kept.items():
         if image is None:
             got, image = next(decoded, (None, None))
             if got != f:  # a reader that stops short without an error of its own

@@ -378,17 +378,18 @@ class SidecarKeyframes(Backend):
         scene, seen = view
         shape = (record.height, record.width)
         candidates = range(c - cfg.min_gap_frames, self._earliest(record, c) - 1, -1)
+        in_front: dict[int, np.ndarray] = {}
         silhouettes: dict[int, np.ndarray] = {}
         for p in candidates:
-            in_front = self._in_front(seen[p], scene)
+            in_front[p] = self._in_front(seen[p], scene)
             silhouettes[p] = self._silhouette(hands.get(p), shape, k)[region]
-            if not silhouettes[p].any() and in_front.mean() <= cfg.occluded_fraction_max:
+            if not silhouettes[p].any() and in_front[p].mean() <= cfg.occluded_fraction_max:
                 return p
         # sensor depth flickers at the object's edges, and a small patch is mostly edge: what the
         # depth test finds "in front" in the patch's clearest frame is its noise floor, not an arm
-        floor = min((self._in_front(seen[p], scene)[patch].mean() for p in candidates), default=0.0)
+        floor = min((in_front[p][patch].mean() for p in candidates), default=0.0)
         for p in candidates:
-            covered = self._in_front(seen[p], scene)[patch] | silhouettes[p][patch]
+            covered = in_front[p][patch] | silhouettes[p][patch]
             if covered.mean() <= floor + cfg.occluded_fraction_max:
                 return p
         raise Reject(f"no pre-contact frame within {cfg.max_gap_s:g} s of contact (frame {c}) "
@@ -416,7 +417,7 @@ class HandCover:
                  finger_radius_m: float, clearance_m: float):
         self.hands, self.shape, self.fx = hands, shape, fx
         self.finger_radius_m, self.clearance_m = finger_radius_m, clearance_m
-        self._crops: dict[int, tuple[int, int, np.ndarray] | None] = {}
+        self._crops: dict[int, tuple[int, int, tuple[int, int], np.ndarray] | None] = {}
 
     def __call__(self, f: int) -> np.ndarray:
         if f not in self._crops:
