@@ -5,7 +5,9 @@ ones are kept; sidecar depth ``.npz`` archives are read frame by frame from the 
 """
 from __future__ import annotations
 
+import functools
 import zipfile
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import BinaryIO, Iterable, Iterator
 
@@ -224,7 +226,39 @@ def encode_rgb(rgb: np.ndarray, fmt: str = "png", quality: int = 95, png_level: 
     return buf.tobytes()
 
 
+class _RecentDecodes:
+    """The last few images a decoder gave, by their bytes: each downstream stage gets a record's
+    I_p depth as bytes and decodes it (five stages for one event), the same bytes in the same
+    process. A hit costs the bytes' hash and one compare, not a PNG decode; the arrays given
+    out are read-only, since every caller shares them."""
+
+    def __init__(self, decode, size: int = 8):
+        self.decode, self.size = decode, size
+        self._recent: OrderedDict[tuple[int, int], tuple[bytes, np.ndarray]] = OrderedDict()
+
+    def __call__(self, data: bytes) -> np.ndarray:
+        data = bytes(data)  # a memoryview or a pyarrow buffer: hashable bytes
+        key = (len(data), hash(data))
+        hit = self._recent.get(key)
+        if hit is not None and hit[0] == data:
+            self._recent.move_to_end(key)
+            return hit[1]
+        image = self.decode(data)
+        image.setflags(write=False)
+        self._recent[key] = (data, image)
+        if len(self._recent) > self.size:
+            self._recent.popitem(last=False)
+        return image
+
+
+def _recently_decoded(decode):
+    recent = _RecentDecodes(decode)
+    return functools.wraps(decode)(lambda data: recent(data))
+
+
+@_recently_decoded
 def decode_rgb(data: bytes) -> np.ndarray:
+    """PNG or JPEG bytes -> (H, W, 3) uint8 RGB, read-only."""
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise MediaError("image bytes do not decode")
@@ -239,8 +273,9 @@ def encode_depth(depth_m: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+@_recently_decoded
 def decode_depth(data: bytes) -> np.ndarray:
-    """16-bit PNG millimetres -> (H, W) float32 metres."""
+    """16-bit PNG millimetres -> (H, W) float32 metres, read-only."""
     mm = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if mm is None or mm.dtype != np.uint16:
         raise MediaError("depth bytes are not a 16-bit PNG")
@@ -254,8 +289,9 @@ def encode_mask(mask: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+@_recently_decoded
 def decode_mask(data: bytes) -> np.ndarray:
-    """8-bit PNG -> (H, W) bool."""
+    """8-bit PNG -> (H, W) bool, read-only."""
     m = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
     if m is None:
         raise MediaError("mask bytes do not decode")

@@ -7,6 +7,7 @@ a record.
 """
 from __future__ import annotations
 
+import functools
 import os
 import posixpath
 import uuid
@@ -30,6 +31,29 @@ def is_s3(uri: str) -> bool:
 def join(base: str, *parts: str) -> str:
     """Join URI/path parts with '/' (local paths are POSIX here)."""
     return posixpath.join(base.rstrip("/") if base != "/" else base, *parts)
+
+
+def parquet_options(schema: pa.Schema) -> dict:
+    """How a shard is written, which every stage does once per shard: zstd at level 1 (as small as
+    the default level on these tables, and the fastest) and no dictionaries (a shard's few rows
+    repeat no values: building them took a third of the write). Binary columns (PNG images, the
+    bulk of every shard) are already compressed: stored as they are, with no min/max statistics.
+    A 4-row contact shard: 9.2 ms -> 4.7 ms to write, 1.5 % smaller."""
+    binary = {f.name for f in schema if pa.types.is_binary(f.type) or pa.types.is_large_binary(f.type)}
+    leaves = _parquet_leaves(schema)  # Parquet's per-column options name the leaf columns
+    rest = [c for c in leaves if c not in binary]
+    return {"compression": {c: "none" if c in binary else "zstd" for c in leaves},
+            "compression_level": {c: 1 for c in rest} or None,
+            "use_dictionary": False, "write_statistics": rest}
+
+
+@functools.lru_cache(maxsize=64)
+def _parquet_leaves(schema: pa.Schema) -> tuple[str, ...]:
+    """The Parquet leaf column paths of an Arrow schema ("hands.list.element.frame"), as the
+    writer itself names them (from an empty file: once per record model)."""
+    sink = pa.BufferOutputStream()
+    pq.write_table(schema.empty_table(), sink)
+    return tuple(c.path for c in pq.ParquetFile(pa.BufferReader(sink.getvalue())).schema)
 
 
 @dataclass(frozen=True)
@@ -101,9 +125,7 @@ class Storage:
     def write_table(self, uri: str, table: pa.Table) -> None:
         """A Parquet file, written atomically."""
         sink = pa.BufferOutputStream()
-        # zstd at level 1: as small as the default level on these tables (PNG columns barely
-        # compress either way) and the fastest to write, which every stage does once per shard
-        pq.write_table(table, sink, compression="zstd", compression_level=1)
+        pq.write_table(table, sink, **parquet_options(table.schema))
         self.write_bytes(uri, sink.getvalue().to_pybytes())
 
     def read_table(self, uri: str, columns: list[str] | None = None) -> pa.Table:

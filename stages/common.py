@@ -140,6 +140,14 @@ class FrameCache:
             _, old = self._frames.popitem(last=False)
             self._bytes -= old.nbytes
 
+    def touch(self, kind: str, uri: str, frames) -> None:
+        """Mark ``frames`` as recently used (kept longest), without making a lazy one: a later
+        stage will want them, and the frames of the clips that came after would push them out."""
+        for f in frames:
+            key = (kind, uri, int(f))
+            if key in self._frames:
+                self._frames.move_to_end(key)
+
     def get(self, kind: str, uri: str, frame: int) -> np.ndarray | None:
         key = (kind, uri, int(frame))
         image = self._frames.get(key)

@@ -49,7 +49,7 @@ from human2afford.media import STORED_PNG_LEVEL, encode_rgb
 from human2afford.motion import CameraMotion, CameraPath, camera_motion, hand_similarity, moved_with
 from schemas import ClipRecord, HandAnnotation, KeyframeRecord
 from stages.base import Backend, Registry, Reject, Stage
-from stages.common import (Hand, arm_and_hand, hand_silhouette, Intrinsics, hands_by_frame, intrinsics,
+from stages.common import (FRAME_CACHE, Hand, arm_and_hand, hand_silhouette, Intrinsics, hands_by_frame, intrinsics,
                            iter_depth_frames, iter_rgb_frames, keep_frames, palm_px, read_rgb_frames)
 
 REGISTRY = Registry("keyframes")
@@ -203,6 +203,7 @@ class SidecarKeyframes(Backend):
         # mask compares I_c with a frame of the second after contact: keep those depths too
         after = {f for c, _ in events for f in range(c + 1, c + int(round(record.fps)) + 1)}
         keep_frames("depth", record, depth.kept(after))
+        FRAME_CACHE.touch("rgb", record.clip_uri, sorted(after))  # ingest's, where it kept them
         return [KeyframeRecord.extend(record, event_id=digest({"clip": record.clip_id, "side": side, "p": p, "c": c}),
             event_index=index, hand_side=side, pre_contact_frame=p, contact_frame=c,
             rgb_p=encode_rgb(frames[p], png_level=STORED_PNG_LEVEL), rgb_c=encode_rgb(frames[c]),
