@@ -173,7 +173,7 @@ class MaskConfig(StageConfig):
     still_depth_m: float = Field(0.006, gt=0, description="depth-grabcut: a pixel whose depth changes less than this (or 1 %) in the second after contact stayed (the pot a lid is lifted off)")
     lift_margin_m: float = Field(0.005, ge=0, description="depth-grabcut: what the grasp lifts off the rest of its region (a lid off its pot: the rest stays while it moves with the hand) is what stands this little below nearly all its moving pixels or higher")
     seed_radius_m: float = Field(0.015, gt=0)
-    grabcut_iters: int = Field(3, ge=0, description="0 disables the colour refinement")
+    grabcut_iters: int = Field(1, ge=0, description="0 disables the colour refinement (one iteration: the mask IoU of 3, 60 % of their time)")
     ransac_iters: int = Field(200, ge=10)
     motion_seeds: bool = Field(True, description="motion-grabcut: also seed the object with the pixels that move with the hand after contact: the whole rigid part that moves (a mug with its handle, a drawer front with its handle), what the conventions ask of a mask")
     colour_distinct: float = Field(18.0, gt=0, description="motion-grabcut: Lab distance from every background colour around the grasp that makes a pixel an object seed")
@@ -229,6 +229,7 @@ class TrackConfig(StageConfig):
     rich_motion_fraction: float = Field(0.25, ge=0, le=1, description="a rotation/scale/perspective motion needs this fraction of the object's points to support it")
     finger_radius_m: float = Field(0.008, gt=0)
     max_frames_chained: int = Field(120, ge=1, description="track through at most this many frames")
+    frame_step: int = Field(2, ge=1, description="track through every n-th frame from I_p (I_c always): LK's pyramid follows twice the motion, and the occlusion tests at half the frames still catch a hand that comes in front")
     seed: int = 0
 
 

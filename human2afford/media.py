@@ -209,19 +209,22 @@ def to_metres(depth: np.ndarray) -> np.ndarray:
 # ---- image codecs of records ----
 
 
-# zlib level of a PNG that is kept (I_p goes to the dataset as it was encoded): 17 % smaller than
-# OpenCV's default (level 1) on kitchen frames for 2x its encode time (~12 ms at 480x360); the
-# frames that only pass between stages keep the fast default
-STORED_PNG_LEVEL = 3
+# PNG settings of the images records carry. Colour: zlib level 2 with libpng's fast filter
+# heuristic, which picks a filter per row: on kitchen frames (480x360) as small as level 3 with
+# every filter tried (198 KB) in 7 ms instead of 19, and 15 % smaller than OpenCV's default on
+# real frames. Depth (16-bit millimetres): level 1 with the Sub filter, 12 % smaller than the
+# default in the same time.
+PNG_RGB = (cv2.IMWRITE_PNG_COMPRESSION, 2, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FAST_FILTERS)
+PNG_DEPTH = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB)
 
 
-def encode_rgb(rgb: np.ndarray, fmt: str = "png", quality: int = 95, png_level: int | None = None) -> bytes:
-    """(H, W, 3) uint8 RGB -> PNG (lossless; ``png_level`` 0-9, None: OpenCV's default) or JPEG bytes."""
+def encode_rgb(rgb: np.ndarray, fmt: str = "png", quality: int = 95) -> bytes:
+    """(H, W, 3) uint8 RGB -> PNG (lossless, :data:`PNG_RGB`) or JPEG bytes."""
     bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
     if fmt == "jpeg":
         ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
     else:
-        ok, buf = cv2.imencode(".png", bgr, [] if png_level is None else [cv2.IMWRITE_PNG_COMPRESSION, png_level])
+        ok, buf = cv2.imencode(".png", bgr, list(PNG_RGB))
     assert ok
     return buf.tobytes()
 
@@ -268,7 +271,7 @@ def decode_rgb(data: bytes) -> np.ndarray:
 def encode_depth(depth_m: np.ndarray) -> bytes:
     """(H, W) float32 metres -> 16-bit PNG millimetres (0 = unknown)."""
     mm = np.nan_to_num(depth_m * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
-    ok, buf = cv2.imencode(".png", np.clip(np.rint(mm), 0, 65535).astype(np.uint16))
+    ok, buf = cv2.imencode(".png", np.clip(np.rint(mm), 0, 65535).astype(np.uint16), list(PNG_DEPTH))
     assert ok
     return buf.tobytes()
 

@@ -140,6 +140,9 @@ class FrameCache:
             _, old = self._frames.popitem(last=False)
             self._bytes -= old.nbytes
 
+    def has(self, kind: str, uri: str, frame: int) -> bool:
+        return (kind, uri, int(frame)) in self._frames
+
     def touch(self, kind: str, uri: str, frames) -> None:
         """Mark ``frames`` as recently used (kept longest), without making a lazy one: a later
         stage will want them, and the frames of the clips that came after would push them out."""
@@ -147,6 +150,13 @@ class FrameCache:
             key = (kind, uri, int(f))
             if key in self._frames:
                 self._frames.move_to_end(key)
+
+    def keep_only(self, kind: str, uri: str, frames) -> None:
+        """Forget this clip's frames of ``kind`` other than ``frames``: those no later stage reads,
+        which would otherwise push out the frames of the next clips."""
+        wanted = {int(f) for f in frames}
+        for key in [key for key in self._frames if key[0] == kind and key[1] == uri and key[2] not in wanted]:
+            self._bytes -= self._frames.pop(key).nbytes
 
     def get(self, kind: str, uri: str, frame: int) -> np.ndarray | None:
         key = (kind, uri, int(frame))
@@ -173,7 +183,7 @@ class _Lazy:
 
 
 # per process: a Ray worker keeps its cache across the stage jobs it runs (a few events of frames)
-FRAME_CACHE = FrameCache(max_bytes=192 * 2 ** 20)
+FRAME_CACHE = FrameCache(max_bytes=320 * 2 ** 20)
 
 
 def _cached(kind: str, uri: str, decode, frames) -> Iterator[tuple[int, np.ndarray]]:
@@ -195,6 +205,20 @@ def keep_frames(kind: str, record: ClipRecord, frames: dict[int, np.ndarray]) ->
     uri = record.clip_uri if kind == "rgb" else record.depth_uri
     for f, image in frames.items():
         FRAME_CACHE.put(kind, uri, f, image)
+
+
+def all_kept(kind: str, record: ClipRecord, frames) -> bool:
+    """Whether the frame cache holds every one of ``frames`` of ``kind`` "rgb" or "depth"."""
+    uri = record.clip_uri if kind == "rgb" else record.depth_uri
+    return all(FRAME_CACHE.has(kind, uri, f) for f in frames)
+
+
+def hold_frames(kind: str, record: ClipRecord, frames) -> None:
+    """The later stages of this clip read ``frames``: keep those the cache holds longest, and
+    forget the clip's others."""
+    uri = record.clip_uri if kind == "rgb" else record.depth_uri
+    FRAME_CACHE.touch(kind, uri, sorted(frames))
+    FRAME_CACHE.keep_only(kind, uri, frames)
 
 
 def iter_depth_frames(context: StageContext, record: ClipRecord, frames) -> Iterator[tuple[int, np.ndarray]]:

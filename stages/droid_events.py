@@ -24,7 +24,7 @@ import numpy as np
 from human2afford.config import DroidEventsConfig, digest
 from human2afford.droid import pose_to_matrix, rz_deg
 from human2afford.geometry import quat_from_matrix
-from human2afford.media import STORED_PNG_LEVEL, MediaError, encode_rgb, iter_frames
+from human2afford.media import MediaError, encode_rgb, iter_frames
 from schemas.droid import DroidEpisodeRecord, DroidEventRecord
 from stages.base import Backend, EventReject, Reject, Registry, Stage
 from stages.droid_common import draw_gripper
@@ -202,7 +202,7 @@ class GripperCloseEvents(Backend):
         rgb = dict(stream_video(r.video_uri, wanted))
         out = []
         for i, e in enumerate(events):
-            out.append(e.model_copy(update={"event_index": i, "rgb_p": encode_rgb(rgb[e.pre_contact_frame], png_level=STORED_PNG_LEVEL),
+            out.append(e.model_copy(update={"event_index": i, "rgb_p": encode_rgb(rgb[e.pre_contact_frame]),
                                             "rgb_c": encode_rgb(rgb[e.contact_frame])}))
         return out
 

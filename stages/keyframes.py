@@ -45,12 +45,13 @@ import cv2
 
 from human2afford.config import KeyframesConfig, digest
 from human2afford.geometry import TIPS, disc_mask, hand_mask, project
-from human2afford.media import STORED_PNG_LEVEL, encode_rgb
+from human2afford.media import encode_rgb
 from human2afford.motion import CameraMotion, CameraPath, camera_motion, hand_similarity, moved_with
 from schemas import ClipRecord, HandAnnotation, KeyframeRecord
 from stages.base import Backend, Registry, Reject, Stage
-from stages.common import (FRAME_CACHE, Hand, arm_and_hand, hand_silhouette, Intrinsics, hands_by_frame, intrinsics,
-                           iter_depth_frames, iter_rgb_frames, keep_frames, palm_px, read_rgb_frames)
+from stages.common import (Hand, all_kept, arm_and_hand, hand_silhouette, Intrinsics, hands_by_frame, intrinsics,
+                           hold_frames, iter_depth_frames, iter_rgb_frames, keep_frames, palm_px,
+                           read_rgb_frames)
 
 REGISTRY = Registry("keyframes")
 TIP_IDS = tuple(TIPS.values())
@@ -101,21 +102,18 @@ class SceneMemory:
         ``HandCover.crop``; None: no hand)."""
         if self.depth is None:  # work buffers, reused: this runs for every frame of every clip
             self.depth = np.zeros(depth.shape, np.float32)
-            self._seen, self._ok = np.empty(depth.shape, bool), np.empty(depth.shape, bool)
+            self._seen = (depth > 0).view(np.uint8)
             self._values = np.empty(depth.shape, np.float32)
-            np.greater(depth, 0, out=self._seen)
-        else:
-            np.subtract(depth, self._previous, out=self._values)
-            np.abs(self._values, out=self._values)
-            np.less_equal(self._values, self.static_tol_m, out=self._seen)
-            np.greater(depth, 0, out=self._ok)
-            self._seen &= self._ok
+        else:  # unchanged since the previous frame (OpenCV: one pass each, on one core)
+            cv2.absdiff(depth, self._previous, self._values)
+            cv2.compare(self._values, self.static_tol_m, cv2.CMP_LE, self._seen)
         if covered is not None:
             y0, x0, patch = covered
-            self._seen[y0:y0 + patch.shape[0], x0:x0 + patch.shape[1]] &= ~patch
-        # the farthest depth where seen: max(memory, depth * seen) (depth and memory are >= 0)
-        np.multiply(depth, self._seen, out=self._values)
-        np.maximum(self.depth, self._values, out=self.depth)
+            self._seen[y0:y0 + patch.shape[0], x0:x0 + patch.shape[1]][patch] = 0
+        # the farthest depth where seen: max(memory, depth) there (depth 0, unknown, never wins:
+        # depth and memory are >= 0)
+        cv2.max(self.depth, depth, self._values)
+        cv2.copyTo(self._values, self._seen, self.depth)
         self._previous = depth
         return self.depth
 
@@ -196,17 +194,21 @@ class SidecarKeyframes(Backend):
                          "no grasp: every touch was followed by another touch of the same hand without the "
                          "object moving (a brush or a pass over it)")
         events, pre = [events[i] for i in kept], [pre[i] for i in kept]
-        # depth and track read frames [p, c] again: keep them decoded (stages/common.FrameCache)
+        # track reads frames [p, c] again and mask one of the second after contact: keep them
+        # (stages/common.FrameCache), as ingest's decoder frames where it kept the clip (they become
+        # RGB only if asked for: track steps through every other one), else decoded here, once
         spans = sorted({f for (c, _), p in zip(events, pre) for f in range(p, c + 1)})
-        frames = read_rgb_frames(self.context, record, spans)
-        keep_frames("rgb", record, frames)
-        # mask compares I_c with a frame of the second after contact: keep those depths too
         after = {f for c, _ in events for f in range(c + 1, c + int(round(record.fps)) + 1)}
+        if all_kept("rgb", record, spans):
+            frames = read_rgb_frames(self.context, record, {f for (c, _), p in zip(events, pre) for f in (p, c)})
+        else:
+            frames = read_rgb_frames(self.context, record, spans)
+            keep_frames("rgb", record, frames)
         keep_frames("depth", record, depth.kept(after))
-        FRAME_CACHE.touch("rgb", record.clip_uri, sorted(after))  # ingest's, where it kept them
+        hold_frames("rgb", record, set(spans) | after)
         return [KeyframeRecord.extend(record, event_id=digest({"clip": record.clip_id, "side": side, "p": p, "c": c}),
             event_index=index, hand_side=side, pre_contact_frame=p, contact_frame=c,
-            rgb_p=encode_rgb(frames[p], png_level=STORED_PNG_LEVEL), rgb_c=encode_rgb(frames[c]),
+            rgb_p=encode_rgb(frames[p]), rgb_c=encode_rgb(frames[c]),
             keyframe_source=self.name)
             for index, ((c, side), p) in enumerate(zip(events, pre))]
 
@@ -623,7 +625,7 @@ class PixelKeyframes(Backend):
             **described(record, self.verifier.description(record, e)), hands=record_hands, hands_source=source,
             event_id=digest({"clip": record.clip_id, "side": e.side, "p": e.pre, "c": e.contact}),
             event_index=index, hand_side=e.side, pre_contact_frame=e.pre, contact_frame=e.contact,
-            rgb_p=encode_rgb(rgb[e.pre], png_level=STORED_PNG_LEVEL), rgb_c=encode_rgb(rgb[e.contact]),
+            rgb_p=encode_rgb(rgb[e.pre]), rgb_c=encode_rgb(rgb[e.contact]),
             keyframe_source=self.name)
             for index, (e, _) in enumerate(kept)]
 

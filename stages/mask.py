@@ -38,22 +38,20 @@ def fit_support_plane(points: np.ndarray, inlier_m: float, iters: int, rng: np.r
     """RANSAC plane over (N, 3) points -> (4,) [n, d] with n . x + d = height above the plane,
     oriented so that the camera (origin) is on the positive side. With ``in_front = (p, h)`` only
     planes that the point p (3,) stands at least h metres in front of are considered."""
-    n_pts = len(points)
-    planes = []
-    for _ in range(iters):  # the candidates, drawn one by one as ever (the same random stream)
-        a, b, c = points[rng.choice(n_pts, 3, replace=False)]
-        n = np.cross(b - a, c - a)
-        norm = np.linalg.norm(n)
-        if norm < 1e-9:
-            continue
-        plane = _oriented(np.append(n / norm, -float(n @ a) / norm))
-        if in_front is not None and in_front[0] @ plane[:3] + plane[3] < in_front[1]:
-            continue
-        planes.append(plane)
-    if not planes:
+    # the candidates' triples drawn at once; a triple that repeats a point is collinear, dropped below
+    a, b, c = np.moveaxis(points[rng.integers(0, len(points), (iters, 3))], 1, 0)  # (iters, 3) each
+    n = np.cross(b - a, c - a)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm >= 1e-9
+    n = n[ok] / norm[ok, None]
+    planes = np.concatenate([n, -np.einsum("ij,ij->i", n, a[ok])[:, None]], axis=1)
+    planes[planes[:, 3] <= 0] *= -1  # :func:`_oriented`, for all of them
+    if in_front is not None:
+        planes = planes[planes[:, :3] @ in_front[0] + planes[:, 3] >= in_front[1]]
+    if not len(planes):
         raise Reject("mask: no support plane found in the depth")
     # all candidates' inliers counted in one (N, 3) x (3, K) product; argmax takes the first best
-    candidates = np.array(planes)
+    candidates = planes
     counts = np.count_nonzero(np.abs(points @ candidates[:, :3].T + candidates[:, 3]) < inlier_m, axis=0)
     best = candidates[int(np.argmax(counts))]
     inliers = points[np.abs(points @ best[:3] + best[3]) < inlier_m]

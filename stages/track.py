@@ -154,8 +154,9 @@ class LucasKanadeTrack(Backend):
             raise Reject(f"track: {c - p} frames between I_p and I_c; at most {cfg.max_frames_chained} tracked")
         cv2.setRNGSeed(cfg.seed)  # OpenCV's RANSAC draws from its global RNG: same input, same tracks
         hands = hands_by_frame(record, record.hand_side)
-        frames = iter_rgb_frames(self.context, record, range(p, c + 1))
-        depths = iter_depth_frames(self.context, record, range(p, c + 1)) if record.depth_uri and record.depth_p else None
+        steps = sorted({*range(p, c + 1, cfg.frame_step), c})
+        frames = iter_rgb_frames(self.context, record, steps)
+        depths = iter_depth_frames(self.context, record, steps) if record.depth_uri and record.depth_p else None
         _, first = next(frames)
         if depths is not None:
             next(depths)

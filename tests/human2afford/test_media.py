@@ -1,9 +1,10 @@
 import io
 
+import cv2
 import numpy as np
 import pytest
 
-from human2afford.media import (STORED_PNG_LEVEL, MediaError, decode_depth, decode_mask, decode_rgb, depth_info,
+from human2afford.media import (MediaError, decode_depth, decode_mask, decode_rgb, depth_info,
                                 encode_depth, encode_mask, encode_rgb,
                                 iter_depth, iter_frames, probe_video)
 
@@ -74,8 +75,9 @@ def test_probe_keeps_the_frames_it_decodes_only_when_the_clip_fits(realdata):
     assert kept == {}  # too large for the budget: nothing kept, the same answer
 
 
-def test_a_stored_png_is_smaller_and_decodes_to_the_same_pixels(realdata):
+def test_a_png_of_a_real_frame_is_smaller_than_the_default_and_lossless(realdata):
     (_, rgb), = iter_frames(str(realdata / "co-tracker" / "apple.mp4"), [0])
-    fast, stored = encode_rgb(rgb), encode_rgb(rgb, png_level=STORED_PNG_LEVEL)
-    assert len(stored) < 0.95 * len(fast)  # a real frame
-    assert np.array_equal(decode_rgb(stored), rgb) and np.array_equal(decode_rgb(fast), rgb)
+    ok, default = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    stored = encode_rgb(rgb)
+    assert ok and len(stored) < 0.95 * len(default)
+    assert np.array_equal(decode_rgb(stored), rgb)

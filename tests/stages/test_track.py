@@ -11,6 +11,7 @@ is only read when the record has it).
 """
 import numpy as np
 
+from human2afford.config import TrackConfig
 from human2afford.media import decode_mask, encode_mask, to_metres
 from stages.track import TrackStage
 from tests.helpers import write_video
@@ -116,7 +117,8 @@ def test_video_ends_before_the_contact_frame(chain, tmp_path):
 
 def test_depth_ends_before_the_contact_frame(chain, tmp_path):
     good = chain.record(STAGE, 2)
-    n = good.pre_contact_frame + 3
+    n = good.pre_contact_frame + 2 * TrackConfig().frame_step  # a frame the track steps through
+    assert n < good.contact_frame
     short = write_depth_npz(tmp_path / "short.depth.npz", to_metres(load_depth(good.depth_uri)[:n]))
     bad = mutate(good, depth_uri=short)
     assert_rejected_in_isolation(_run(chain, [bad, good]), STAGE, bad, good,
