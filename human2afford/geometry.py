@@ -130,25 +130,53 @@ def hand_mask(joints_uv: np.ndarray, joints_cam: np.ndarray | None, shape: tuple
 
     Bone thickness follows the projected finger radius (``fx * r / z``) when 3-D joints are known.
     """
+    canvas = np.zeros(shape, np.uint8)
+    px, r = _hand_capsules(joints_uv, joints_cam, fx, finger_radius_m, margin_px, default_radius_px)
+    _draw_capsules(canvas, px, r)
+    return canvas.view(bool)
+
+
+Box = tuple[int, int, np.ndarray]  # (y0, x0, (h, w) bool): a silhouette within its box of the image
+
+
+def hand_mask_box(joints_uv: np.ndarray, joints_cam: np.ndarray | None, shape: tuple[int, int], fx: float,
+                  finger_radius_m: float = 0.008, margin_px: int = 0, pad_px: int = 0,
+                  default_radius_px: float = 6.0) -> Box:
+    """:func:`hand_mask` drawn only within a box around the hand (its joints, their radius and
+    ``pad_px`` more, clipped to the image): (y0, x0, patch) with ``hand_mask(...)[y0:y0 + h,
+    x0:x0 + w] == patch`` and nothing drawn outside it. For the per-frame hand tests, which
+    otherwise clear and scan whole frames for a hand that covers a few percent of them."""
+    px, r = _hand_capsules(joints_uv, joints_cam, fx, finger_radius_m, margin_px, default_radius_px)
+    reach = int(np.ceil(max(r))) + 2 + pad_px  # a circle of radius r, a line of half-width <= max r
     h, w = shape
-    canvas = np.zeros((h, w), np.uint8)
+    x0, y0 = max(0, int(px[:, 0].min()) - reach), max(0, int(px[:, 1].min()) - reach)
+    x1, y1 = min(w, int(px[:, 0].max()) + reach + 1), min(h, int(px[:, 1].max()) + reach + 1)
+    canvas = np.zeros((max(0, y1 - y0), max(0, x1 - x0)), np.uint8)
+    if canvas.size:
+        _draw_capsules(canvas, px - np.array([x0, y0], np.int32), r)
+    return y0, x0, canvas.view(bool)
+
+
+def _hand_capsules(joints_uv, joints_cam, fx, finger_radius_m, margin_px, default_radius_px):
+    """(21, 2) int32 pixel joints and their 21 radii (pixels, as Python floats)."""
     uv = np.asarray(joints_uv, dtype=np.float64).reshape(21, 2)
     if joints_cam is not None:
         z = np.maximum(np.asarray(joints_cam, dtype=np.float64).reshape(21, 3)[:, 2], 0.05)
         radius = fx * finger_radius_m / z
     else:
         radius = np.full(21, default_radius_px)
-    radius = radius + margin_px
-    px = np.rint(uv).astype(np.int32)
+    return np.rint(uv).astype(np.int32), (radius + margin_px).tolist()
+
+
+def _draw_capsules(canvas: np.ndarray, px: np.ndarray, r: list[float]) -> None:
     cv2.fillConvexPoly(canvas, cv2.convexHull(px[list(PALM)]), 1)
     # rounded once, as Python numbers: this is drawn for every hand of every frame
-    points, r = [tuple(p) for p in px.tolist()], radius.tolist()
+    points = [tuple(p) for p in px.tolist()]
     for a, b in BONES:
         t = max(1, int(round(r[a] + r[b])))  # thickness = 2 * mean radius
         cv2.line(canvas, points[a], points[b], 1, t)
     for j in range(21):
         cv2.circle(canvas, points[j], int(round(r[j])), 1, -1)
-    return canvas.view(bool)
 
 
 def disc_mask(shape: tuple[int, int], centres_uv: np.ndarray, radius_px: float) -> np.ndarray:

@@ -8,7 +8,7 @@ from typing import Callable, Iterator
 import cv2
 import numpy as np
 
-from human2afford.geometry import hand_mask, median
+from human2afford.geometry import Box, hand_mask, hand_mask_box, median
 from human2afford.frames import FrameSource, frame_source
 from human2afford.media import MediaError
 from schemas import ClipRecord, HandAnnotation
@@ -51,6 +51,15 @@ def hand_silhouette(hand: Hand | None, shape: tuple[int, int], fx: float, finger
     z = max(float(median(hand.joints_cam[:, 2])), 0.05)
     margin = int(np.ceil(fx * clearance_m / z))
     return hand_mask(hand.joints_uv, hand.joints_cam, shape, fx, finger_radius_m, margin)
+
+
+def hand_silhouette_box(hand: Hand, shape: tuple[int, int], fx: float, finger_radius_m: float,
+                        clearance_m: float, pad_px: int = 0) -> Box:
+    """:func:`hand_silhouette` within a box around the hand, ``pad_px`` wider than it needs
+    (``geometry.hand_mask_box``): (y0, x0, (h, w) bool)."""
+    z = max(float(median(hand.joints_cam[:, 2])), 0.05)
+    margin = int(np.ceil(fx * clearance_m / z))
+    return hand_mask_box(hand.joints_uv, hand.joints_cam, shape, fx, finger_radius_m, margin, pad_px)
 
 
 def palm_px(hand: Hand) -> float:

@@ -49,9 +49,8 @@ from human2afford.media import encode_rgb
 from human2afford.motion import CameraMotion, CameraPath, camera_motion, hand_similarity, moved_with
 from schemas import ClipRecord, HandAnnotation, KeyframeRecord
 from stages.base import Backend, Registry, Reject, Stage
-from stages.common import (Hand, all_kept, arm_and_hand, hand_silhouette, Intrinsics, hands_by_frame, intrinsics,
-                           hold_frames, iter_depth_frames, iter_rgb_frames, keep_frames, palm_px,
-                           read_rgb_frames)
+from stages.common import (Hand, Intrinsics, all_kept, arm_and_hand, hand_silhouette_box, hands_by_frame, hold_frames,
+                           intrinsics, iter_depth_frames, iter_rgb_frames, keep_frames, palm_px, read_rgb_frames)
 
 REGISTRY = Registry("keyframes")
 TIP_IDS = tuple(TIPS.values())
@@ -497,16 +496,21 @@ class HandCover:
         return y0, x0, np.unpackbits(bits, count=h * w).reshape(h, w).view(bool)
 
     def _draw(self, f: int) -> tuple[int, int, tuple[int, int], np.ndarray] | None:
-        drawn = [hand_silhouette(by_frame[f], self.shape, self.fx, self.finger_radius_m, self.clearance_m)
+        boxes = [hand_silhouette_box(by_frame[f], self.shape, self.fx, self.finger_radius_m, self.clearance_m)
                  for by_frame in self.hands.values() if f in by_frame]
-        if not drawn:
+        if not boxes:
             return None
-        covered = np.logical_or.reduce(drawn)
+        # the hands drawn in their boxes, joined in the box around both (not a whole frame each)
+        y0, x0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+        y1, x1 = max(b[0] + b[2].shape[0] for b in boxes), max(b[1] + b[2].shape[1] for b in boxes)
+        covered = np.zeros((max(0, y1 - y0), max(0, x1 - x0)), bool)
+        for by, bx, patch in boxes:
+            covered[by - y0:by - y0 + patch.shape[0], bx - x0:bx - x0 + patch.shape[1]] |= patch
         ys, xs = np.nonzero(covered.any(axis=1))[0], np.nonzero(covered.any(axis=0))[0]
         if not len(ys):
             return None
         patch = covered[ys[0]:ys[-1] + 1, xs[0]:xs[-1] + 1]
-        return int(ys[0]), int(xs[0]), patch.shape, np.packbits(patch)  # a bit a pixel
+        return y0 + int(ys[0]), x0 + int(xs[0]), patch.shape, np.packbits(patch)  # a bit a pixel
 
 
 # ---------------------------------------------------------------- the pixel path (no depth)

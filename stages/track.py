@@ -12,11 +12,11 @@ import cv2
 import numpy as np
 
 from human2afford.config import TrackConfig
-from human2afford.geometry import median
+from human2afford.geometry import Box, median
 from human2afford.media import decode_depth, decode_mask
 from schemas import PoseRecord, TrackRecord
 from stages.base import Backend, Registry, Reject, Stage
-from stages.common import hand_silhouette, hands_by_frame, intrinsics, iter_depth_frames, iter_rgb_frames
+from stages.common import hand_silhouette_box, hands_by_frame, intrinsics, iter_depth_frames, iter_rgb_frames
 
 REGISTRY = Registry("track")
 
@@ -139,6 +139,21 @@ def sample_at(image: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return image[iv, iu]
 
 
+def sample_box(box: Box | None, pts: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(N,) bool: :func:`sample_at` of the (H, W) image that is ``box``'s patch, False elsewhere."""
+    if box is None:
+        return np.zeros(len(pts), bool)
+    h, w = shape
+    iu = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
+    iv = np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
+    y0, x0, patch = box
+    iu, iv = iu - x0, iv - y0
+    inside = (iu >= 0) & (iu < patch.shape[1]) & (iv >= 0) & (iv < patch.shape[0])
+    out = np.zeros(len(pts), bool)
+    out[inside] = patch[iv[inside], iu[inside]]
+    return out
+
+
 @REGISTRY.register("lk")
 class LucasKanadeTrack(Backend):
     """Occlusion evidence per frame: the hand drawn from its joints (where annotated) and, with
@@ -176,18 +191,22 @@ class LucasKanadeTrack(Backend):
                             track_points_c=pts.ravel().tolist(), track_occluded=lost.tolist(),
                             track_source=self.name)]
 
-    def _near_hand(self, hand, shape: tuple[int, int], fx: float) -> np.ndarray:
-        """(H, W) bool: where LK cannot be trusted for the hand's sake: the hand (widened by
-        ``hand_clearance_m``) and half an LK window around it. A window that sees part of a moving
-        hand follows the hand: on a thin handle next to the fingers every point would be dragged."""
-        covered = hand_silhouette(hand, shape, fx, self.config.finger_radius_m, self.config.hand_clearance_m)
+    def _near_hand(self, hand, shape: tuple[int, int], fx: float) -> Box | None:
+        """Where LK cannot be trusted for the hand's sake, as a box of the image (``sample_box``):
+        the hand (widened by ``hand_clearance_m``) and half an LK window around it. A window that
+        sees part of a moving hand follows the hand: on a thin handle next to the fingers every
+        point would be dragged. None: no hand."""
+        if hand is None:
+            return None
         half = self.config.win_px // 2
-        if hand is None or half < 1:
-            return covered
-        return cv2.dilate(covered.astype(np.uint8), np.ones((2 * half + 1, 2 * half + 1), np.uint8)).astype(bool)
+        y0, x0, patch = hand_silhouette_box(hand, shape, fx, self.config.finger_radius_m,
+                                            self.config.hand_clearance_m, pad_px=max(half, 0))
+        if half >= 1:  # the box has room for the widening: the same pixels as a whole frame's
+            patch = cv2.dilate(patch.view(np.uint8), np.ones((2 * half + 1, 2 * half + 1), np.uint8)).view(bool)
+        return y0, x0, patch
 
     def _step(self, prev: np.ndarray, gray: np.ndarray, pts: np.ndarray, lost: np.ndarray,
-              motion: ObjectMotion, covered: np.ndarray, depth: np.ndarray | None, z_start: np.ndarray
+              motion: ObjectMotion, covered: Box | None, depth: np.ndarray | None, z_start: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
         """One frame. LK moves each point on where the forward-backward check passes and nothing
         covers it; the object's ``motion`` since I_p, refitted to those points, moves the others,
@@ -209,7 +228,7 @@ class LucasKanadeTrack(Backend):
                 back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray, prev, fwd[ok].reshape(-1, 1, 2), None, **lk)
                 fb_ok = (st_b.ravel() == 1) & (np.linalg.norm(back.reshape(-1, 2) - pts[live][ok], axis=1) < cfg.fb_max_px)
                 good[live[ok]] = fb_ok
-        occluded = sample_at(covered, nxt) | sample_at(covered, pts)
+        occluded = sample_box(covered, nxt, gray.shape) | sample_box(covered, pts, gray.shape)
         if depth is not None:  # something in front of the point now, where it was or where LK took it
             for where in (pts, nxt):  # (LK drags points along the edge of a hand that comes in front)
                 z_now = sample_at(depth, where)

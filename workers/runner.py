@@ -8,6 +8,8 @@ import socket
 import sys
 import time
 
+import pyarrow as pa
+
 from human2afford.dag import STAGE_BY_NAME, StageJob
 from human2afford.storage import Storage
 from manifests import ManifestStore, ShardEntry
@@ -30,6 +32,12 @@ def _stage_for(job: StageJob, storage: Storage) -> Stage:
     return attach(_STAGE_CACHE[cache_key])  # model backends: to this run's actor pools (workers/pools.py)
 
 
+# the table this process wrote last, by its URI: the next stage of the same shard (a fused chain,
+# the serial executor) reads its input from here instead of reading the file back. The file is
+# still written first and its marker last; only the read is saved.
+_LAST_WRITTEN: dict[str, pa.Table] = {}
+
+
 def _inputs(job: StageJob, manifest: ManifestStore, stage: Stage) -> list:
     if job.upstream is None:
         return list(job.shard.refs)
@@ -37,7 +45,16 @@ def _inputs(job: StageJob, manifest: ManifestStore, stage: Stage) -> list:
     entry = manifest.entry(up_stage, job.shard.shard_id, up_key)
     if entry is None:
         raise RuntimeError(f"{job.stage}: upstream {up_stage} of shard {job.shard.shard_id} is not complete")
-    return stage.input_model.from_table(manifest.storage.read_table(entry.data_uri))
+    table = _LAST_WRITTEN.get(entry.data_uri)
+    if table is None:
+        table = manifest.storage.read_table(entry.data_uri)
+    return stage.input_model.from_table(table)
+
+
+def _write_output(storage: Storage, uri: str, table: pa.Table) -> None:
+    storage.write_table(uri, table)
+    _LAST_WRITTEN.clear()
+    _LAST_WRITTEN[uri] = table
 
 
 def _where() -> dict:
@@ -112,7 +129,7 @@ def run_job(job: StageJob, *_upstream_done: object) -> ShardEntry:
     cpu = round(time.process_time() - cpu_started, 4)
     entry = manifest.new_entry(job.stage, job.shard.shard_id, job.key, len(records), len(result.outputs),
                                len(result.rejects), seconds, cpu_seconds=cpu, **_where())
-    storage.write_table(entry.data_uri, stage.output_model.to_table(result.outputs))
+    _write_output(storage, entry.data_uri, stage.output_model.to_table(result.outputs))
     if result.rejects:
         storage.write_table(entry.rejects_uri, RejectRecord.to_table(result.rejects))
     manifest.mark_done(entry)
