@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from human2afford.geometry import (backproject, gripper_rotation, matrix_from_quat, palm_normal, project,
+from human2afford.geometry import (backproject, gripper_rotation, hand_mask, hand_mask_box, matrix_from_quat,
+                                   palm_normal, project,
                                    quat_from_matrix, symmetric_rotation_error_deg)
 
 
@@ -84,3 +85,18 @@ def test_point_extent_is_the_covariance_spread():
 
     pts = np.random.default_rng(4).normal(size=(40, 2)).astype(np.float32) * [30, 5]
     assert np.array_equal(point_extent(pts), np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(pts.T)), 0)))
+
+
+def test_a_hand_drawn_in_its_box_is_the_whole_frames_drawing_there_and_nothing_outside():
+    rng = np.random.default_rng(1)
+    shape = (120, 160)
+    for _ in range(300):  # hands in the frame, across its edges and outside it
+        uv = rng.uniform(-30, 190, 2) + rng.normal(0, 15, (21, 2))
+        cam = None if rng.random() < 0.2 else np.c_[rng.normal(0, 0.1, (21, 2)), rng.uniform(0.03, 1.5, 21)]
+        margin, pad = int(rng.integers(0, 8)), int(rng.integers(0, 8))
+        full = hand_mask(uv, cam, shape, 300.0, 0.008, margin)
+        y0, x0, patch = hand_mask_box(uv, cam, shape, 300.0, 0.008, margin, pad)
+        h, w = patch.shape
+        assert np.array_equal(full[y0:y0 + h, x0:x0 + w], patch)
+        full[y0:y0 + h, x0:x0 + w] = False
+        assert not full.any()
