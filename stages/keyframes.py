@@ -176,7 +176,7 @@ class SidecarKeyframes(Backend):
         cover = self._covered(hands, (record.height, record.width), k)
         depth = DepthReplay(lambda frames: iter_depth_frames(self.context, record, frames), record,
                             int(self.config.replay_depth_mb * 2 ** 20))
-        states = self._frame_states(record, hands, k, cover, depth)
+        states, scenes = self._frame_states(record, hands, k, cover, depth)
         events = sorted(((c, side) for side in sides for c in self._contact_frames(hands[side], states[side])))
         if not events:
             raise Reject("no contact: no frame where two of the thumb/index/middle tips touch the "
@@ -186,7 +186,8 @@ class SidecarKeyframes(Backend):
                    for c, side in events]
         patches = [self._contact_region(record, hands[side][c], states[side][c], k, cfg.contact_patch_m)[region]
                    for (c, side), region in zip(events, regions)]  # within the region: the patch is smaller
-        pre, brushed, no_view = self._pre_contact_frames(record, hands, cover, events, regions, patches, k, depth)
+        pre, brushed, no_view = self._pre_contact_frames(record, hands, cover, events, regions, patches, k, depth,
+                                                         scenes)
         kept = [i for i in range(len(events)) if pre[i] is not None and i not in brushed]
         if not kept:
             raise Reject(no_view[0] if no_view else
@@ -212,18 +213,26 @@ class SidecarKeyframes(Backend):
             for index, ((c, side), p) in enumerate(zip(events, pre))]
 
     def _frame_states(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], k: Intrinsics,
-                      cover: "HandCover", depth_frames: "DepthReplay") -> dict[str, dict[int, FrameState]]:
-        """Per side and annotated frame, which tips touch the remembered scene."""
+                      cover: "HandCover", depth_frames: "DepthReplay"
+                      ) -> tuple[dict[str, dict[int, FrameState]], dict[int, np.ndarray]]:
+        """Per side and annotated frame, which tips touch the remembered scene; and the scene as
+        remembered at each frame where some hand touches (a contact frame can only be one of
+        those) for the second pass, when the clip is short enough for the depth replay to keep
+        its frames (then in the same budget again; a longer clip's second pass remembers anew)."""
         cfg = self.config
         memory = SceneMemory(cfg.static_tol_m)
         states: dict[str, dict[int, FrameState]] = {side: {} for side in hands}
+        scenes: dict[int, np.ndarray] = {}
+        room = depth_frames.max_bytes if depth_frames.keep else 0
         for f, depth in depth_frames(record.num_frames):
             scene = memory.update(depth, cover.crop(f))
             for side, hand in ((side, by_frame[f]) for side, by_frame in hands.items() if f in by_frame):
                 states[side][f] = FrameState(tuple(
                     tip_touches(hand.joints_cam[t], scene, k, cfg.finger_radius_m, cfg.touch_tol_m,
                                 cfg.occluded_max_m) for t in TIP_IDS))
-        return states
+                if states[side][f].contact and f not in scenes and room >= scene.nbytes:
+                    scenes[f], room = scene.copy(), room - scene.nbytes
+        return states, scenes
 
     def _contact_frames(self, hands: dict[int, Hand], states: dict[int, FrameState]) -> list[int]:
         """One contact frame per touching spell: the first frame of the first run of frames in which
@@ -307,11 +316,13 @@ class SidecarKeyframes(Backend):
 
     def _pre_contact_frames(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], cover: "HandCover",
                             events: list[tuple[int, str]], regions: list[np.ndarray], patches: list[np.ndarray],
-                            k: Intrinsics, depth_frames: "DepthReplay") -> tuple[list[int | None], set[int], list[str]]:
+                            k: Intrinsics, depth_frames: "DepthReplay", scenes: dict[int, np.ndarray]
+                            ) -> tuple[list[int | None], set[int], list[str]]:
         """One pass over the depth for all events: per event, the scene remembered at its contact
         frame over its region, (R,) metres, and each earlier frame's depth there, {frame: (R,)},
         from which ``_pre_contact_frame`` picks I_p as the pass reaches the contact frame. A second
-        pass after ``_frame_states`` (replaying the same memory), because the patches are known
+        pass after ``_frame_states`` (with the scenes it remembered at contact, else replaying the
+        same memory), because the patches are known
         only once the contacts are; its frames are decoded again only for a clip too long to
         keep them (``DepthReplay``). The
         depth frames [p, c] go to the frame cache for the depth and track stages; frames are held
@@ -329,8 +340,10 @@ class SidecarKeyframes(Backend):
         after: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         window: dict[int, np.ndarray] = {}
         last = max([c for c, _ in events] + [g for g in left.values() if g is not None])
+        remember = not all(c in scenes for c, _ in events)  # else the first pass's scenes at contact serve
         for f, depth in depth_frames(last + 1):
-            memory.update(depth, cover.crop(f))
+            if remember:
+                memory.update(depth, cover.crop(f))
             pending = [i for i, (c, _) in enumerate(events) if f <= c]
             if any(self._earliest(record, events[i][0]) <= f for i in pending):
                 window[f] = depth
@@ -338,7 +351,7 @@ class SidecarKeyframes(Backend):
                 if self._earliest(record, c) <= f < c:
                     seen[i][f] = depth[region]
                 elif f == c:
-                    at_c[i] = memory.depth[region].copy()
+                    at_c[i] = (memory.depth if remember else scenes[c])[region].copy()
                     try:
                         pre[i] = self._pre_contact_frame(record, hands[side], c, region, patches[i],
                                                          (at_c[i], seen[i]), k)
@@ -444,6 +457,7 @@ class DepthReplay:
 
     def __init__(self, decode, record: ClipRecord, max_bytes: int):
         self.decode = decode  # frames -> iterator of (frame, (H, W) float32 metres)
+        self.max_bytes = max_bytes
         self.keep = record.num_frames * record.height * record.width * 4 <= max_bytes
         self._kept: list[np.ndarray] = []
 
