@@ -38,7 +38,7 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv", ".webm", ".avi")
 
 @dataclass(frozen=True)
 class BenchOptions:
-    clips: int = 20
+    clips: int = 24
     seed: int = 7
     size: tuple[int, int] = (480, 360)
     videos: str | None = None  # use these clips instead of synthesising
@@ -46,7 +46,9 @@ class BenchOptions:
     repeats: int = 3
     short_frames: int = 150  # 5 s at 30 fps
     long_frames: int = 1800  # 60 s
-    shard_size: int = 2  # 20 clips make 10 shards: 2 workers split them evenly (5 would leave one idle for a fifth)
+    # the run's own default (4 clips a shard), what a user's run pays per shard: 24 clips make 6
+    # shards, which 2 workers split evenly (20 would make 5 and leave one worker idle for a fifth)
+    shard_size: int = 4
 
 
 def run_bench(opts: BenchOptions, log=lambda msg: print(msg, file=sys.stderr)) -> dict:

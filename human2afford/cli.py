@@ -126,7 +126,7 @@ def _parser() -> argparse.ArgumentParser:
     backends.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                           help="override one config value (repeatable), e.g. --set depth.model_dir=/models/da2")
     bench = sub.add_parser("bench", help="throughput, scaling, resume, memory and size on the same clips")
-    bench.add_argument("--clips", type=int, default=20, help="synthetic clips to make (default 20)")
+    bench.add_argument("--clips", type=int, default=24, help="synthetic clips to make (default 24: 6 shards, 3 for each of 2 workers)")
     bench.add_argument("--videos", help="use the clips in this folder instead of synthesising")
     bench.add_argument("--json", metavar="FILE", help="also write the figures here")
     bench.add_argument("--work", help="scratch folder for clips and runs (default: a new temporary one)")
@@ -135,7 +135,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=3, help="runs per executor; walls are medians (default 3)")
     bench.add_argument("--short-frames", type=int, default=150, help="the short clip of the RSS check (default 150: 5 s)")
     bench.add_argument("--long-frames", type=int, default=1800, help="the long clip of the RSS check (default 1800: 60 s)")
-    bench.add_argument("--shard-size", type=int, default=2, help="clips per shard (default 2: enough shards to keep 2 workers busy)")
+    bench.add_argument("--shard-size", type=int, default=4, help="clips per shard (default 4, as h2a run)")
 
     demo = sub.add_parser("demo", help="synthesise clips, run the pipeline on them, render samples")
     demo.add_argument("--out", default="demo_out")
