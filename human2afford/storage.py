@@ -106,7 +106,7 @@ class Storage:
         fs, path = self.fs(uri)
         return fs.open_input_file(path)
 
-    def write_bytes(self, uri: str, data: bytes) -> None:
+    def write_bytes(self, uri: str, data: bytes | pa.Buffer) -> None:
         """Atomic write: readers see the old file, nothing, or the whole new file."""
         fs, path = self.fs(uri)
         parent = posixpath.dirname(path)
@@ -126,7 +126,7 @@ class Storage:
         """A Parquet file, written atomically."""
         sink = pa.BufferOutputStream()
         pq.write_table(table, sink, **parquet_options(table.schema))
-        self.write_bytes(uri, sink.getvalue().to_pybytes())
+        self.write_bytes(uri, sink.getvalue())  # the Arrow buffer itself: no copy to bytes first
 
     def read_table(self, uri: str, columns: list[str] | None = None) -> pa.Table:
         """A Parquet file (only ``columns`` where given: the others are never read)."""
