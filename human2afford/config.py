@@ -174,6 +174,7 @@ class MaskConfig(StageConfig):
     lift_margin_m: float = Field(0.005, ge=0, description="depth-grabcut: what the grasp lifts off the rest of its region (a lid off its pot: the rest stays while it moves with the hand) is what stands this little below nearly all its moving pixels or higher")
     seed_radius_m: float = Field(0.015, gt=0)
     grabcut_iters: int = Field(1, ge=0, description="0 disables the colour refinement (one iteration: the mask IoU of 3, 60 % of their time)")
+    grabcut_min_px: int = Field(150, ge=1, description="depth-grabcut: GrabCut runs only where at least this many pixels without depth border the depth region (fewer: it would add a handful)")
     ransac_iters: int = Field(200, ge=10)
     motion_seeds: bool = Field(True, description="motion-grabcut: also seed the object with the pixels that move with the hand after contact: the whole rigid part that moves (a mug with its handle, a drawer front with its handle), what the conventions ask of a mask")
     colour_distinct: float = Field(18.0, gt=0, description="motion-grabcut: Lab distance from every background colour around the grasp that makes a pixel an object seed")

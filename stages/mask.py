@@ -565,10 +565,14 @@ class DepthGrabCutMask(Backend):
         y0, y1 = max(0, ys.min() - m), min(region.shape[0], ys.max() + m + 1)
         x0, x1 = max(0, xs.min() - m), min(region.shape[1], xs.max() + m + 1)
         roi = region[y0:y1, x0:x1]
-        if not np.any((depth[y0:y1, x0:x1] <= 0) & ~roi & ~hand_p[y0:y1, x0:x1]):
-            return region  # every pixel GrabCut could add has depth (or is the hand): nothing to decide
+        band = cv2.dilate(roi.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+        undecided = band & ~roi & (depth[y0:y1, x0:x1] <= 0) & ~hand_p[y0:y1, x0:x1]
+        if np.count_nonzero(undecided) < self.config.grabcut_min_px:
+            # the pixels GrabCut decides are those without depth along the region's edge: with
+            # this few of them it would add a handful of pixels, at the cost of the whole window
+            return region
         gc = np.full(roi.shape, cv2.GC_PR_BGD, np.uint8)
-        gc[cv2.dilate(roi.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)] = cv2.GC_PR_FGD
+        gc[band] = cv2.GC_PR_FGD
         gc[cv2.erode(roi.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)] = cv2.GC_FGD
         gc[support[y0:y1, x0:x1] | hand_p[y0:y1, x0:x1]] = cv2.GC_BGD
         bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
