@@ -48,18 +48,21 @@ def hand_silhouette(hand: Hand | None, shape: tuple[int, int], fx: float, finger
     hand's depth) because a real hand is thicker than capsules along its bones. None -> empty."""
     if hand is None:
         return np.zeros(shape, bool)
-    z = max(float(median(hand.joints_cam[:, 2])), 0.05)
-    margin = int(np.ceil(fx * clearance_m / z))
-    return hand_mask(hand.joints_uv, hand.joints_cam, shape, fx, finger_radius_m, margin)
+    return hand_mask(hand.joints_uv, hand.joints_cam, shape, fx, finger_radius_m, _clearance_px(hand, fx, clearance_m))
 
 
 def hand_silhouette_box(hand: Hand, shape: tuple[int, int], fx: float, finger_radius_m: float,
                         clearance_m: float, pad_px: int = 0) -> Box:
     """:func:`hand_silhouette` within a box around the hand, ``pad_px`` wider than it needs
     (``geometry.hand_mask_box``): (y0, x0, (h, w) bool)."""
+    return hand_mask_box(hand.joints_uv, hand.joints_cam, shape, fx, finger_radius_m,
+                         _clearance_px(hand, fx, clearance_m), pad_px)
+
+
+def _clearance_px(hand: Hand, fx: float, clearance_m: float) -> int:
+    """``clearance_m`` in pixels at the hand's (median) depth."""
     z = max(float(median(hand.joints_cam[:, 2])), 0.05)
-    margin = int(np.ceil(fx * clearance_m / z))
-    return hand_mask_box(hand.joints_uv, hand.joints_cam, shape, fx, finger_radius_m, margin, pad_px)
+    return int(np.ceil(fx * clearance_m / z))
 
 
 def palm_px(hand: Hand) -> float:
@@ -209,23 +212,28 @@ def _cached(kind: str, uri: str, decode, frames) -> Iterator[tuple[int, np.ndarr
         yield f, image
 
 
+def _frames_uri(kind: str, record: ClipRecord) -> str:
+    """Where a clip's frames of ``kind`` ("rgb" or "depth") come from: the cache's key."""
+    return record.clip_uri if kind == "rgb" else record.depth_uri
+
+
 def keep_frames(kind: str, record: ClipRecord, frames: dict[int, np.ndarray]) -> None:
     """Keep decoded ``frames`` ({index: image}) of ``kind`` "rgb" or "depth" for later stages."""
-    uri = record.clip_uri if kind == "rgb" else record.depth_uri
+    uri = _frames_uri(kind, record)
     for f, image in frames.items():
         FRAME_CACHE.put(kind, uri, f, image)
 
 
 def all_kept(kind: str, record: ClipRecord, frames) -> bool:
     """Whether the frame cache holds every one of ``frames`` of ``kind`` "rgb" or "depth"."""
-    uri = record.clip_uri if kind == "rgb" else record.depth_uri
+    uri = _frames_uri(kind, record)
     return all(FRAME_CACHE.has(kind, uri, f) for f in frames)
 
 
 def hold_frames(kind: str, record: ClipRecord, frames) -> None:
     """The later stages of this clip read ``frames``: keep those the cache holds longest, and
     forget the clip's others."""
-    uri = record.clip_uri if kind == "rgb" else record.depth_uri
+    uri = _frames_uri(kind, record)
     FRAME_CACHE.touch(kind, uri, sorted(frames))
     FRAME_CACHE.keep_only(kind, uri, frames)
 

@@ -51,9 +51,8 @@ def fit_support_plane(points: np.ndarray, inlier_m: float, iters: int, rng: np.r
     if not len(planes):
         raise Reject("mask: no support plane found in the depth")
     # all candidates' inliers counted in one (N, 3) x (3, K) product; argmax takes the first best
-    candidates = planes
-    counts = np.count_nonzero(np.abs(points @ candidates[:, :3].T + candidates[:, 3]) < inlier_m, axis=0)
-    best = candidates[int(np.argmax(counts))]
+    counts = np.count_nonzero(np.abs(points @ planes[:, :3].T + planes[:, 3]) < inlier_m, axis=0)
+    best = planes[int(np.argmax(counts))]
     inliers = points[np.abs(points @ best[:3] + best[3]) < inlier_m]
     centroid = inliers.mean(axis=0)  # refine by least squares on the inliers
     centred = inliers - centroid

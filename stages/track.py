@@ -133,9 +133,7 @@ def apply_motion(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 def sample_at(image: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Values of a (H, W) image at the nearest pixels of (N, 2) points (clipped to the image)."""
-    h, w = image.shape[:2]
-    iu = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
-    iv = np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
+    iu, iv = _nearest_pixels(pts, image.shape[:2])
     return image[iv, iu]
 
 
@@ -143,15 +141,19 @@ def sample_box(box: Box | None, pts: np.ndarray, shape: tuple[int, int]) -> np.n
     """(N,) bool: :func:`sample_at` of the (H, W) image that is ``box``'s patch, False elsewhere."""
     if box is None:
         return np.zeros(len(pts), bool)
-    h, w = shape
-    iu = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
-    iv = np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
     y0, x0, patch = box
+    iu, iv = _nearest_pixels(pts, shape)
     iu, iv = iu - x0, iv - y0
     inside = (iu >= 0) & (iu < patch.shape[1]) & (iv >= 0) & (iv < patch.shape[0])
     out = np.zeros(len(pts), bool)
     out[inside] = patch[iv[inside], iu[inside]]
     return out
+
+
+def _nearest_pixels(pts: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) int pixel columns and rows nearest to (N, 2) points, clipped to a (H, W) image."""
+    h, w = shape
+    return np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1), np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
 
 
 @REGISTRY.register("lk")
