@@ -102,6 +102,7 @@ def run_bench(opts: BenchOptions, log=lambda msg: print(msg, file=sys.stderr)) -
         "serial_samples_per_s": round(samples / wall["serial"], 3),
         "resume_s": round(resume["wall_s"], 2),
         "resume_report_wall_s": resume["report"]["wall_seconds"],
+        "resume_jobs": resume["report"]["jobs"],
         "peak_rss_bytes": {"short": rss["short"], "long": rss["long"], "short_frames": opts.short_frames, "long_frames": opts.long_frames,
                            "stages": rss["stages"]},
         "ray2_workers": _workers(Path(full["out"])),

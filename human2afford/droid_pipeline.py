@@ -63,11 +63,11 @@ def convert_droid(cfg: PipelineConfig, src: str, out: str, num_shards: int | Non
         "config": {name: cfg.stage_config(name).model_dump(mode="json") for name in plan.stages}}, indent=1).encode())
     mine = _select(plan, num_shards, shard_index)
     manifest = ManifestStore(out, storage, plan.final_stage)
-    execute_remaining(mine, manifest, cfg)  # no executor when this part is already complete
+    _, jobs_run = execute_remaining(mine, manifest, cfg)  # no executor when this part is already complete
     entries = _completed(plan, manifest)
     manifest.finalize(entries, {"videos": src, "converter": "droid", "config_hash": cfg.config_hash(),
                                 "stage_keys": plan.keys, "clips": [r.clip_uri for r in plan.clip_refs]})
-    report = build_report(plan, entries, storage, wall_seconds=time.time() - started)
+    report = build_report(plan, entries, storage, wall_seconds=time.time() - started, jobs_run=jobs_run)
     if num_shards is not None:
         report["shards"] = {"total": len(plan.shards), "complete": sum(e.stage == plan.final_stage for e in entries),
                             "this_run": {"num_shards": num_shards, "shard_index": shard_index}}

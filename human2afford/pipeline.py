@@ -41,18 +41,20 @@ def run_pipeline(cfg: PipelineConfig, videos: str, out: str) -> dict:
         "config_hash": cfg.config_hash(), "stage_keys": plan.keys,
         "config": cfg.model_dump(mode="json", exclude={"run"})}, indent=1).encode())
     manifest = ManifestStore(out, storage, FINAL_STAGE)
-    entries = execute_remaining(plan, manifest, cfg)
+    entries, jobs_run = execute_remaining(plan, manifest, cfg)
     manifest.finalize(entries, {"videos": videos, "config_hash": cfg.config_hash(), "stage_keys": plan.keys,
                                 "clips": [r.clip_uri for r in plan.clip_refs]})
-    report = build_report(plan, entries, storage, wall_seconds=time.time() - started)
+    report = build_report(plan, entries, storage, wall_seconds=time.time() - started, jobs_run=jobs_run)
     storage.write_bytes(join(out, "report.json"), json.dumps(report, indent=1).encode())
     return report
 
 
-def execute_remaining(plan: Plan, manifest: ManifestStore, cfg: PipelineConfig) -> list[ShardEntry]:
+def execute_remaining(plan: Plan, manifest: ManifestStore, cfg: PipelineConfig) -> tuple[list[ShardEntry], int]:
     """Run the jobs of ``plan`` the manifests do not have yet (an executor only when there are
-    any); returns the markers of every complete job of the plan, in plan order."""
+    any); returns the markers of every complete job of the plan, in plan order, and how many
+    jobs this call ran."""
     done = manifest.completed(plan.job_ids())
+    found = len(done)
     todo = plan.remaining(done)
     if todo.chains:
         executor = make_executor(cfg.run)
@@ -65,4 +67,4 @@ def execute_remaining(plan: Plan, manifest: ManifestStore, cfg: PipelineConfig) 
         finally:
             pools.close()
             executor.close()
-    return [done[j] for j in plan.job_ids() if j in done]
+    return [done[j] for j in plan.job_ids() if j in done], len(done) - found

@@ -25,7 +25,10 @@ def stage_funnel(entries: list[ShardEntry], stages: tuple[str, ...] = tuple(s.na
     return funnel
 
 
-def build_report(plan: Plan, entries: list[ShardEntry], storage: Storage, wall_seconds: float) -> dict:
+def build_report(plan: Plan, entries: list[ShardEntry], storage: Storage, wall_seconds: float,
+                 jobs_run: int | None = None) -> dict:
+    """conventions.md's run report; ``jobs`` counts the plan's stage jobs (one stage of one
+    shard): how many are complete and how many of those this run ran (the rest it resumed from)."""
     # the markers count each job's rows: files of jobs with none are not opened (a rerun of a
     # finished run builds its report from a few column reads, not from every shard)
     final = [e for e in entries if e.stage == plan.final_stage and e.records_out]
@@ -39,6 +42,8 @@ def build_report(plan: Plan, entries: list[ShardEntry], storage: Storage, wall_s
         "stages": stage_funnel(entries, plan.stages),
         "config_hash_stages": plan.keys,
         "wall_seconds": round(wall_seconds, 2),
+        "jobs": {"total": len(plan.job_ids()), "complete": len(entries),
+                 "run": len(entries) if jobs_run is None else jobs_run},
     }
 
 
@@ -48,4 +53,8 @@ def format_funnel(report: dict) -> str:
         lines.append(f"{name:<10} {f['in']:>6} {f['out']:>6} {f['rejected']:>9} {f['seconds']:>9.2f}")
     lines.append(f"clips: {report['clips_total']}  with samples: {report['clips_with_samples']}  "
                  f"samples: {report['samples']}  rejected rows: {len(report['rejected'])}")
+    jobs = report.get("jobs")
+    if jobs and jobs["run"] < jobs["complete"]:
+        lines.append(f"resumed: {jobs['complete'] - jobs['run']} of {jobs['total']} stage jobs were already done, "
+                     f"{jobs['run']} ran now")
     return "\n".join(lines)

@@ -21,7 +21,10 @@ def test_bench_reports_the_conventions_keys_with_sane_values(synth_clips, tmp_pa
     for key in KEYS[:-1]:
         assert isinstance(result[key], (int, float)) and math.isfinite(result[key]) and result[key] > 0, key
     assert result["clips_per_min"] * result["wall_s_median"]["ray2"] / 60 == __import__("pytest").approx(3, rel=0.02)
-    assert result["resume_vs_full"] < 1  # nothing to do costs less than doing it
+    # the rerun ran no job, and its pipeline (all but the process start and imports, ~0.6 s, which
+    # on these three tiny clips is about what the whole full run takes) took a fraction of the run
+    assert result["resume_jobs"] == {"total": 3 * 9, "complete": 3 * 9, "run": 0}
+    assert result["resume_report_wall_s"] < result["wall_s_median"]["ray2"] / 4
     assert 0.5 < result["rss_60s_vs_5s"] < 3
     assert 10_000 < result["bytes_per_sample"] < 5_000_000
     assert result["decode_fps"] > 10

@@ -146,6 +146,8 @@ def test_resume_reads_no_clip_and_starts_no_worker(synth_clips, tmp_path):
     again = json.loads((out / "report.json").read_text())
     assert (again["samples"], again["rejected"], again["stages"]) == (report["samples"], report["rejected"],
                                                                         report["stages"])
+    assert report["jobs"]["run"] == report["jobs"]["complete"] == report["jobs"]["total"] == 2 * 9
+    assert again["jobs"] == {"total": 2 * 9, "complete": 2 * 9, "run": 0}
 
     # the last two stages of one shard lost: only those two jobs run (they read records, not clips)
     shard = sorted(k for k in markers if k.split("/")[1] == "dataset")[0].split("/")[2].split(".")[0]
@@ -159,6 +161,7 @@ def test_resume_reads_no_clip_and_starts_no_worker(synth_clips, tmp_path):
     after = _markers(out)
     assert {k for k in after if after[k] != markers.get(k)} == set(gone)
     assert _dataset(out) == data
+    assert json.loads((out / "report.json").read_text())["jobs"] == {"total": 2 * 9, "complete": 2 * 9, "run": 2}
 
 
 def test_kitchen_mix_hands_at_the_part_and_over_distractors(tmp_path):
