@@ -5,7 +5,6 @@ ones are kept; sidecar depth ``.npz`` archives are read frame by frame from the 
 """
 from __future__ import annotations
 
-import functools
 import zipfile
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -226,16 +225,22 @@ def encode_rgb(rgb: np.ndarray, fmt: str = "png", quality: int = 95) -> bytes:
     else:
         ok, buf = cv2.imencode(".png", bgr, list(PNG_RGB))
     assert ok
-    return buf.tobytes()
+    data = buf.tobytes()
+    if fmt != "jpeg":  # lossless: what a decode of these bytes gives is this image
+        _RGB_DECODES.remember(data, rgb)
+    return data
 
 
 class _RecentDecodes:
     """The last few images a decoder gave, by their bytes: each downstream stage gets a record's
     I_p depth as bytes and decodes it (five stages for one event), the same bytes in the same
     process. A hit costs the bytes' hash and one compare, not a PNG decode; the arrays given
-    out are read-only, since every caller shares them."""
+    out are read-only, since every caller shares them. The lossless encoders put in what they
+    encoded (``remember``): the next stage of the shard, in the same process, decodes nothing.
+    ``size``: two images per event of a shard of 8 (the run's default shard holds 4 clips); at
+    most 16 (480x360) images of each kind, 8-11 MB."""
 
-    def __init__(self, decode, size: int = 8):
+    def __init__(self, decode, size: int = 16):
         self.decode, self.size = decode, size
         self._recent: OrderedDict[tuple[int, int], tuple[bytes, np.ndarray]] = OrderedDict()
 
@@ -247,55 +252,83 @@ class _RecentDecodes:
             self._recent.move_to_end(key)
             return hit[1]
         image = self.decode(data)
-        image.setflags(write=False)
-        self._recent[key] = (data, image)
-        if len(self._recent) > self.size:
-            self._recent.popitem(last=False)
+        self._keep(key, data, image)
         return image
 
+    def remember(self, data: bytes, image: np.ndarray) -> None:
+        """``image`` is what decoding ``data`` gives (kept as a read-only copy unless it already is
+        read-only)."""
+        self._keep((len(data), hash(data)), data, image.copy() if image.flags.writeable else image)
 
-def _recently_decoded(decode):
-    recent = _RecentDecodes(decode)
-    return functools.wraps(decode)(lambda data: recent(data))
+    def _keep(self, key: tuple[int, int], data: bytes, image: np.ndarray) -> None:
+        image.setflags(write=False)
+        self._recent[key] = (data, image)
+        self._recent.move_to_end(key)
+        if len(self._recent) > self.size:
+            self._recent.popitem(last=False)
 
 
-@_recently_decoded
-def decode_rgb(data: bytes) -> np.ndarray:
-    """PNG or JPEG bytes -> (H, W, 3) uint8 RGB, read-only."""
+def _decode_rgb(data: bytes) -> np.ndarray:
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise MediaError("image bytes do not decode")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
-def encode_depth(depth_m: np.ndarray) -> bytes:
-    """(H, W) float32 metres -> 16-bit PNG millimetres (0 = unknown)."""
-    mm = np.nan_to_num(depth_m * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
-    ok, buf = cv2.imencode(".png", np.clip(np.rint(mm), 0, 65535).astype(np.uint16), list(PNG_DEPTH))
-    assert ok
-    return buf.tobytes()
-
-
-@_recently_decoded
-def decode_depth(data: bytes) -> np.ndarray:
-    """16-bit PNG millimetres -> (H, W) float32 metres, read-only."""
+def _decode_depth_mm(data: bytes) -> np.ndarray:
     mm = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if mm is None or mm.dtype != np.uint16:
         raise MediaError("depth bytes are not a 16-bit PNG")
+    return _mm_to_metres(mm)
+
+
+def _mm_to_metres(mm: np.ndarray) -> np.ndarray:
     return mm.astype(np.float32) / 1000.0
 
 
-def encode_mask(mask: np.ndarray) -> bytes:
-    """(H, W) bool -> 8-bit PNG 0/255."""
-    ok, buf = cv2.imencode(".png", np.where(mask, 255, 0).astype(np.uint8))
-    assert ok
-    return buf.tobytes()
-
-
-@_recently_decoded
-def decode_mask(data: bytes) -> np.ndarray:
-    """8-bit PNG -> (H, W) bool, read-only."""
+def _decode_mask(data: bytes) -> np.ndarray:
     m = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
     if m is None:
         raise MediaError("mask bytes do not decode")
     return m > 127
+
+
+_RGB_DECODES = _RecentDecodes(_decode_rgb)
+_DEPTH_DECODES = _RecentDecodes(_decode_depth_mm)
+_MASK_DECODES = _RecentDecodes(_decode_mask)
+
+
+def decode_rgb(data: bytes) -> np.ndarray:
+    """PNG or JPEG bytes -> (H, W, 3) uint8 RGB, read-only."""
+    return _RGB_DECODES(data)
+
+
+def encode_depth(depth_m: np.ndarray) -> bytes:
+    """(H, W) float32 metres -> 16-bit PNG millimetres (0 = unknown)."""
+    mm = np.nan_to_num(depth_m * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
+    mm = np.clip(np.rint(mm), 0, 65535).astype(np.uint16)
+    ok, buf = cv2.imencode(".png", mm, list(PNG_DEPTH))
+    assert ok
+    data = buf.tobytes()
+    _DEPTH_DECODES.remember(data, _mm_to_metres(mm))
+    return data
+
+
+def decode_depth(data: bytes) -> np.ndarray:
+    """16-bit PNG millimetres -> (H, W) float32 metres, read-only."""
+    return _DEPTH_DECODES(data)
+
+
+def encode_mask(mask: np.ndarray) -> bytes:
+    """(H, W) bool -> 8-bit PNG 0/255."""
+    m = np.where(mask, 255, 0).astype(np.uint8)
+    ok, buf = cv2.imencode(".png", m)
+    assert ok
+    data = buf.tobytes()
+    _MASK_DECODES.remember(data, m > 127)
+    return data
+
+
+def decode_mask(data: bytes) -> np.ndarray:
+    """8-bit PNG -> (H, W) bool, read-only."""
+    return _MASK_DECODES(data)

@@ -86,12 +86,18 @@ def moved_with(rgb_a: np.ndarray, rgb_b: np.ndarray, m: np.ndarray, match_tol: i
     ``change_tol``), i.e. pixels that went along with the motion rather than staying as background.
     Frames (H, W, 3) uint8."""
     h, w = rgb_a.shape[:2]
-    a = rgb_a.astype(np.int16)
     back = cv2.warpAffine(rgb_b, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                          borderMode=cv2.BORDER_REPLICATE).astype(np.int16)
-    matches = np.abs(back - a).max(axis=2) < match_tol
-    changed = np.abs(rgb_b.astype(np.int16) - a).max(axis=2) > change_tol
+                          borderMode=cv2.BORDER_REPLICATE)
+    matches = max_channel_difference(back, rgb_a) < match_tol
+    changed = max_channel_difference(rgb_b, rgb_a) > change_tol
     return matches & changed
+
+
+def max_channel_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(H, W) uint8: the largest |a - b| over the channels of two (H, W, 3) uint8 images (exact in
+    uint8, in OpenCV passes: a tenth of the time of an int16 numpy difference)."""
+    c0, c1, c2 = cv2.split(cv2.absdiff(np.ascontiguousarray(a), np.ascontiguousarray(b)))
+    return cv2.max(cv2.max(c0, c1), c2)
 
 
 class CameraPath:

@@ -1,6 +1,7 @@
 """Helpers the stages share: intrinsics, sidecar hands by frame, frame and depth access."""
 from __future__ import annotations
 
+import weakref
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Callable, Iterator
@@ -87,17 +88,34 @@ def arm_and_hand(hand: Hand | None, shape: tuple[int, int], fx: float, finger_ra
 
 
 def to_hand(a: HandAnnotation) -> Hand:
-    return Hand(a.frame, a.side, np.asarray(a.joints_cam, np.float64).reshape(21, 3),
-                np.asarray(a.joints_uv, np.float64).reshape(21, 2))
+    """The annotation as arrays, read-only (:func:`hands_by_frame` shares them between callers)."""
+    cam = np.asarray(a.joints_cam, np.float64).reshape(21, 3)
+    uv = np.asarray(a.joints_uv, np.float64).reshape(21, 2)
+    cam.setflags(write=False)
+    uv.setflags(write=False)
+    return Hand(a.frame, a.side, cam, uv)
 
 
 def hands_by_frame(record: ClipRecord, side: str | None = None) -> dict[int, Hand]:
-    """Sidecar hands keyed by frame (one side; the first listed when ``side`` is None)."""
-    out: dict[int, Hand] = {}
-    for a in record.hands:
-        if (side is None or a.side == side) and a.frame not in out:
-            out[a.frame] = to_hand(a)
-    return out
+    """Sidecar hands keyed by frame (one side; the first listed when ``side`` is None): a new dict
+    of shared, read-only :class:`Hand` s. A stage asks for them several times per record (mask:
+    four), each a clip's worth of annotations to convert, so the answers are kept while their
+    record lives (a weak reference: a 60 s clip's hands are a few MB, gone with the record)."""
+    key = (id(record), side)
+    hit = _RECENT_HANDS.get(key)
+    if hit is None or hit[0]() is not record or hit[1] is not record.hands:
+        out: dict[int, Hand] = {}
+        for a in record.hands:
+            if (side is None or a.side == side) and a.frame not in out:
+                out[a.frame] = to_hand(a)
+        gone = lambda _, key=key: _RECENT_HANDS.pop(key, None)  # noqa: E731
+        hit = _RECENT_HANDS[key] = (weakref.ref(record, gone), record.hands, out)
+        while len(_RECENT_HANDS) > 8:
+            _RECENT_HANDS.pop(next(iter(_RECENT_HANDS)))
+    return dict(hit[2])
+
+
+_RECENT_HANDS: dict[tuple[int, str | None], tuple[weakref.ref, list, dict[int, Hand]]] = {}
 
 
 def _stream(context: StageContext, read, record: ClipRecord, frames, what: str) -> Iterator[tuple[int, np.ndarray]]:
@@ -132,8 +150,10 @@ class FrameCache:
         self._frames: OrderedDict[tuple[str, str, int], np.ndarray] = OrderedDict()
         self._bytes = 0
 
-    def put(self, kind: str, uri: str, frame: int, image: np.ndarray) -> None:
-        image = image.copy() if image.flags.writeable else image
+    def put(self, kind: str, uri: str, frame: int, image: np.ndarray, owned: bool = False) -> None:
+        """Keep ``image`` read-only: a copy of a writeable one, unless the caller hands it over
+        (``owned``: nothing writes to it afterwards, so it is made read-only as it is)."""
+        image = image.copy() if image.flags.writeable and not owned else image
         image.setflags(write=False)
         self._add((kind, uri, int(frame)), image)
 
@@ -217,11 +237,12 @@ def _frames_uri(kind: str, record: ClipRecord) -> str:
     return record.clip_uri if kind == "rgb" else record.depth_uri
 
 
-def keep_frames(kind: str, record: ClipRecord, frames: dict[int, np.ndarray]) -> None:
-    """Keep decoded ``frames`` ({index: image}) of ``kind`` "rgb" or "depth" for later stages."""
+def keep_frames(kind: str, record: ClipRecord, frames: dict[int, np.ndarray], owned: bool = False) -> None:
+    """Keep decoded ``frames`` ({index: image}) of ``kind`` "rgb" or "depth" for later stages;
+    ``owned``: the caller hands the arrays over and never writes to them again (no copies)."""
     uri = _frames_uri(kind, record)
     for f, image in frames.items():
-        FRAME_CACHE.put(kind, uri, f, image)
+        FRAME_CACHE.put(kind, uri, f, image, owned=owned)
 
 
 def all_kept(kind: str, record: ClipRecord, frames) -> bool:

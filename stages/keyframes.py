@@ -46,7 +46,8 @@ import cv2
 from human2afford.config import KeyframesConfig, digest
 from human2afford.geometry import TIPS, disc_mask, hand_mask, project
 from human2afford.media import encode_rgb
-from human2afford.motion import CameraMotion, CameraPath, camera_motion, hand_similarity, moved_with
+from human2afford.motion import (CameraMotion, CameraPath, camera_motion, hand_similarity, max_channel_difference,
+                                 moved_with)
 from schemas import ClipRecord, HandAnnotation, KeyframeRecord
 from stages.base import Backend, Registry, Reject, Stage
 from stages.common import (Hand, Intrinsics, all_kept, arm_and_hand, hand_silhouette_box, hands_by_frame, hold_frames,
@@ -204,7 +205,7 @@ class SidecarKeyframes(Backend):
         else:
             frames = read_rgb_frames(self.context, record, spans)
             keep_frames("rgb", record, frames)
-        keep_frames("depth", record, depth.kept(after))
+        keep_frames("depth", record, depth.kept(after), owned=True)  # the decoder's own arrays, only read here
         hold_frames("rgb", record, set(spans) | after)
         return [KeyframeRecord.extend(record, event_id=digest({"clip": record.clip_id, "side": side, "p": p, "c": c}),
             event_index=index, hand_side=side, pre_contact_frame=p, contact_frame=c,
@@ -355,7 +356,8 @@ class SidecarKeyframes(Backend):
                     try:
                         pre[i] = self._pre_contact_frame(record, hands[side], c, region, patches[i],
                                                          (at_c[i], seen[i]), k)
-                        keep_frames("depth", record, {g: window[g] for g in range(pre[i], c + 1) if g in window})
+                        keep_frames("depth", record, {g: window[g] for g in range(pre[i], c + 1) if g in window},
+                                    owned=True)
                     except Reject as e:
                         no_view.append(str(e))
                     seen[i] = {}
@@ -860,7 +862,7 @@ class PixelKeyframes(Backend):
         before = rgb[p]
         if camera.homography is not None:
             before = cv2.warpPerspective(before, camera.homography, shape[::-1], borderMode=cv2.BORDER_REPLICATE)
-        diff = np.abs(rgb[c].astype(np.int16) - before.astype(np.int16)).max(axis=2)
+        diff = max_channel_difference(rgb[c], before)
         changed = float(np.mean(diff[ring] > cfg.change_tol))
         if changed > cfg.max_scene_change_frac:
             return (f"the object was not at rest before the grasp: around the fingertips {changed:.0%} of the scene "
@@ -885,7 +887,7 @@ class PixelKeyframes(Backend):
         shape = rgb[c].shape[:2]
         seen = e.region & ~self._bodies(hands, p, shape, k) & ~self._bodies(hands, g, shape, k)
         if seen.sum() >= 20:
-            diff = np.abs(rgb[g].astype(np.int16) - rgb[p].astype(np.int16)).max(axis=2)
+            diff = max_channel_difference(rgb[g], rgb[p])
             changed = float(np.mean(diff[seen] > cfg.change_tol))
             if changed >= cfg.grasp_change_frac:
                 return None

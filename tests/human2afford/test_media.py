@@ -46,6 +46,26 @@ def test_depth_and_mask_png_round_trip():
     assert (decode_mask(encode_mask(m)) == m).all()
 
 
+def test_a_decode_of_what_was_just_encoded_is_the_decoders_own_answer():
+    """The encoders seed the decoders' memo (no PNG decode in the next stage): the image handed
+    out must be exactly what decoding the bytes gives, dtype and all, and read-only."""
+    from human2afford import media
+
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    depth = rng.uniform(0, 70, (37, 53)).astype(np.float32)
+    depth[0, :5] = [np.nan, np.inf, -1, 0, 65.5356]
+    mask = rng.random((37, 53)) > 0.5
+    for encode, decode, fresh, image in (
+            (encode_rgb, decode_rgb, media._decode_rgb, rgb), (encode_depth, decode_depth, media._decode_depth_mm, depth),
+            (encode_mask, decode_mask, media._decode_mask, mask)):
+        data = encode(image)
+        memo, truth = decode(data), fresh(data)
+        assert memo.dtype == truth.dtype and memo.shape == truth.shape and np.array_equal(memo, truth)
+        assert not memo.flags.writeable
+    assert decode_rgb(encode_rgb(rgb)) is not rgb  # a writeable input is copied, never shared
+
+
 def test_real_video_is_probed_and_decoded_streaming(realdata):
     clip = realdata / "co-tracker" / "apple.mp4"
     info = probe_video(str(clip))

@@ -1,0 +1,30 @@
+"""human2afford/motion.py: pixel tests the stages build on."""
+import numpy as np
+
+from human2afford.motion import max_channel_difference, moved_with
+
+
+def test_max_channel_difference_is_the_exact_absolute_difference():
+    rng = np.random.default_rng(1)
+    a = rng.integers(0, 256, (31, 47, 3), dtype=np.uint8)
+    b = rng.integers(0, 256, (31, 47, 3), dtype=np.uint8)
+    b[0, 0], a[0, 0] = (255, 0, 7), (0, 255, 7)  # the extremes: 255, not a saturated or wrapped value
+    want = np.abs(a.astype(np.int16) - b.astype(np.int16)).max(axis=2)
+    got = max_channel_difference(a, b[:, :, :])
+    assert got.dtype == np.uint8 and np.array_equal(got, want) and got[0, 0] == 255
+    assert np.array_equal(max_channel_difference(a[:, ::-1], b[:, ::-1]), want[:, ::-1])  # views, not copies
+
+
+def test_moved_with_finds_the_pixels_carried_by_the_motion():
+    """A square shifted by 5 px on a still, textured background: the square's pixels moved with
+    the shift (matching colour there, changed in place); the background stayed."""
+    rng = np.random.default_rng(2)
+    background = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+    a, b = background.copy(), background.copy()
+    square = rng.integers(0, 256, (20, 20, 3), dtype=np.uint8)
+    a[20:40, 20:40] = square
+    b[20:40, 25:45] = square
+    shift = np.array([[1, 0, 5], [0, 1, 0]], np.float64)  # a -> b
+    went = moved_with(a, b, shift, match_tol=10, change_tol=10)
+    assert went[22:38, 22:38].mean() > 0.95
+    assert went[:15].mean() < 0.02 and went[45:].mean() < 0.02
