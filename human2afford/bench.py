@@ -3,25 +3,26 @@ the same clips (synthesised, or ``--videos DIR``).
 
 What runs, in order (each full run into a fresh output folder):
 
-1. the serial executor, in this process, ``repeats`` times: seconds per clip per stage;
-2. Ray with 1 CPU (a local instance started for it), ``repeats`` times; then Ray with 2 CPUs;
-   the Ray start itself is timed apart (``ray_start_s``), not inside the runs;
-3. ``h2a run`` again (a subprocess, the command a user types) on the finished 2-worker run: the
+1. ``repeats`` rounds, each of three full runs: the serial executor in this process (seconds per
+   clip per stage), Ray with 1 CPU and Ray with 2 CPUs (each a local instance started for the
+   run, its start timed apart as ``ray_start_s``, not inside the run);
+2. ``h2a run`` again (a subprocess, the command a user types) on the finished 2-worker run: the
    whole command's wall time over the full run's (``resume_vs_full``);
-4. one short and one long clip (``short_frames``, ``long_frames`` at 30 fps: 5 s and 60 s by
+3. one short and one long clip (``short_frames``, ``long_frames`` at 30 fps: 5 s and 60 s by
    default) each run by ``h2a run --executor serial`` in a fresh process: the peak RSS of that
    process (the runner records it in every marker), long over short (``rss_60s_vs_5s``);
-5. decode only: every frame of the same clips decoded to RGB as ingest does (``decode_fps``).
+4. decode only: every frame of the same clips decoded to RGB as ingest does (``decode_fps``).
 
-Walls are medians over the repeats, each set after one untimed warm-up run (the machine may be shared; ``load`` records the load
-average before and after). The JSON keys of conventions.md ("h2a bench --json") are at the top
-level, the raw figures beside them.
+Walls are medians over the rounds, each run after an untimed warm-up (``_timed_rounds``; the
+machine may be shared: ``load`` records the load average before and after). The JSON keys of
+conventions.md ("h2a bench --json") are at the top level, the raw figures beside them.
 """
 from __future__ import annotations
 
 import json
 import logging
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -63,9 +64,8 @@ def run_bench(opts: BenchOptions, log=lambda msg: print(msg, file=sys.stderr)) -
     if not videos.is_dir():
         raise ConfigError(f"--videos {videos} is not a directory")
 
-    serial = _repeat(opts, "serial", lambda out: _run(videos, out, "serial", 1, opts.shard_size), work, log)
-    ray1, start1 = _with_local_ray(1, lambda: _repeat(opts, "ray1", lambda out: _run(videos, out, "ray", 1, opts.shard_size), work, log))
-    ray2, start2 = _with_local_ray(2, lambda: _repeat(opts, "ray2", lambda out: _run(videos, out, "ray", 2, opts.shard_size), work, log))
+    runs, starts = _timed_rounds(opts, videos, work, log)
+    serial, ray1, ray2 = runs["serial"], runs["ray1"], runs["ray2"]
     full = ray2[-1]
     log("rerun of the finished 2-worker run ...")
     resume = _cli_run(videos, full["out"], "--executor", "ray", "--workers", "2", "--shard-size", str(opts.shard_size))
@@ -98,7 +98,7 @@ def run_bench(opts: BenchOptions, log=lambda msg: print(msg, file=sys.stderr)) -
         # mostly measure the other load; these show what the work itself cost
         "stage_cpu_s_median": {name: _median_cpu(runs) for name, runs in
                                (("serial", serial), ("ray1", ray1), ("ray2", ray2))},
-        "ray_start_s": {"ray1": round(start1, 2), "ray2": round(start2, 2)},
+        "ray_start_s": {name: round(statistics.median(v), 2) for name, v in starts.items()},
         "serial_samples_per_s": round(samples / wall["serial"], 3),
         "resume_s": round(resume["wall_s"], 2),
         "resume_report_wall_s": resume["report"]["wall_seconds"],
@@ -129,21 +129,49 @@ def _run(videos: Path, out: Path, executor: str, workers: int, shard_size: int) 
     return {"wall_s": time.perf_counter() - started, "report": report, "out": str(out)}
 
 
-def _repeat(opts: BenchOptions, name: str, one, work: Path, log) -> list[dict]:
-    """``repeats`` timed runs after one untimed warm-up run: the first run in a process (or on
-    fresh Ray workers) pays the imports and the workers' start, which a long run pays once."""
-    warm = work / "runs" / f"{name}-warmup"
-    if warm.exists():
-        raise ConfigError(f"{warm} exists: give a fresh --work folder")
-    log(f"{name} warm-up run: {one(warm)['wall_s']:.1f} s (not counted)")
-    runs = []
+def _timed_rounds(opts: BenchOptions, videos: Path, work: Path, log) -> tuple[dict[str, list[dict]], dict[str, list[float]]]:
+    """``repeats`` rounds, each a serial, a 1-CPU Ray and a 2-CPU Ray run, in that order: a slow
+    spell of a shared machine then slows one round of every executor, not every run of one (three
+    serial runs, then three of each Ray made the ratios measure the machine's drift: 1.56 to 1.90
+    for the same code). Every run writes into a fresh folder.
+
+    Warm-ups, not timed: the first run in a process (or on fresh Ray workers) pays the imports and
+    the stages' setup, which a long run pays once. The serial executor's is one full run in this
+    process; each Ray run has its own local instance (started and timed apart, ``ray_start_s``),
+    whose new workers first run a few clips one shard each (every worker gets one)."""
+    for name in ("serial", "ray1", "ray2"):
+        if (work / "runs" / f"{name}-0").exists():
+            raise ConfigError(f"{work / 'runs'} holds runs: give a fresh --work folder")
+    warm_clips = _first_clips(videos, work / "warmup-clips", 4)
+    log(f"serial warm-up run: {_run(videos, work / 'runs' / 'serial-warmup', 'serial', 1, opts.shard_size)['wall_s']:.1f} s (not counted)")
+    runs: dict[str, list[dict]] = {"serial": [], "ray1": [], "ray2": []}
+    starts: dict[str, list[float]] = {"ray1": [], "ray2": []}
     for i in range(opts.repeats):
-        out = work / "runs" / f"{name}-{i}"
-        if out.exists():
-            raise ConfigError(f"{out} exists: give a fresh --work folder")
-        runs.append(one(out))
-        log(f"{name} run {i + 1}/{opts.repeats}: {runs[-1]['wall_s']:.1f} s")
-    return runs
+        runs["serial"].append(_run(videos, work / "runs" / f"serial-{i}", "serial", 1, opts.shard_size))
+        for workers in (1, 2):
+            name = f"ray{workers}"
+
+            def warm_then_run(name=name, workers=workers):
+                _run(warm_clips, work / "runs" / f"{name}-warmup-{i}", "ray", workers, 1)
+                return _run(videos, work / "runs" / f"{name}-{i}", "ray", workers, opts.shard_size)
+
+            run, start = _with_local_ray(workers, warm_then_run)
+            runs[name].append(run)
+            starts[name].append(start)
+        log(f"round {i + 1}/{opts.repeats}: " + ", ".join(f"{name} {r[-1]['wall_s']:.1f} s" for name, r in runs.items()))
+    return runs, starts
+
+
+def _first_clips(videos: Path, out: Path, count: int) -> Path:
+    """A folder with copies of the first ``count`` clips of ``videos`` (each with the files beside
+    it that share its name: sidecar, depth, ground truth)."""
+    out.mkdir(parents=True, exist_ok=True)
+    clips = sorted(p for p in videos.rglob("*") if p.suffix.lower() in VIDEO_SUFFIXES)[:count]
+    for clip in clips:
+        for f in clip.parent.glob(f"{clip.stem}.*"):
+            if f.is_file():
+                shutil.copy2(f, out / f.name)
+    return out
 
 
 def _with_local_ray(cpus: int, body):
