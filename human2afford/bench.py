@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
 import statistics
 import subprocess
 import sys
@@ -135,14 +134,15 @@ def _timed_rounds(opts: BenchOptions, videos: Path, work: Path, log) -> tuple[di
     serial runs, then three of each Ray made the ratios measure the machine's drift: 1.56 to 1.90
     for the same code). Every run writes into a fresh folder.
 
-    Warm-ups, not timed: the first run in a process (or on fresh Ray workers) pays the imports and
-    the stages' setup, which a long run pays once. The serial executor's is one full run in this
-    process; each Ray run has its own local instance (started and timed apart, ``ray_start_s``),
-    whose new workers first run a few clips one shard each (every worker gets one)."""
+    Each run follows an untimed full warm-up run of the same executor in the same processes: the
+    first run in a process pays the imports, the stages' setup and the first touch of the memory
+    its caches grow to (a fresh worker on this VM faulted in ~700 MB, and first-touched memory
+    costs the host's time: two fresh workers took 1.2-1.7x the CPU seconds of one warm worker for
+    the same work), which a long run pays once. The serial executor warms up once, in this process;
+    each Ray run has its own local instance (started and timed apart, ``ray_start_s``)."""
     for name in ("serial", "ray1", "ray2"):
         if (work / "runs" / f"{name}-0").exists():
             raise ConfigError(f"{work / 'runs'} holds runs: give a fresh --work folder")
-    warm_clips = _first_clips(videos, work / "warmup-clips", 4)
     log(f"serial warm-up run: {_run(videos, work / 'runs' / 'serial-warmup', 'serial', 1, opts.shard_size)['wall_s']:.1f} s (not counted)")
     runs: dict[str, list[dict]] = {"serial": [], "ray1": [], "ray2": []}
     starts: dict[str, list[float]] = {"ray1": [], "ray2": []}
@@ -152,7 +152,7 @@ def _timed_rounds(opts: BenchOptions, videos: Path, work: Path, log) -> tuple[di
             name = f"ray{workers}"
 
             def warm_then_run(name=name, workers=workers):
-                _run(warm_clips, work / "runs" / f"{name}-warmup-{i}", "ray", workers, 1)
+                _run(videos, work / "runs" / f"{name}-warmup-{i}", "ray", workers, opts.shard_size)
                 return _run(videos, work / "runs" / f"{name}-{i}", "ray", workers, opts.shard_size)
 
             run, start = _with_local_ray(workers, warm_then_run)
@@ -160,18 +160,6 @@ def _timed_rounds(opts: BenchOptions, videos: Path, work: Path, log) -> tuple[di
             starts[name].append(start)
         log(f"round {i + 1}/{opts.repeats}: " + ", ".join(f"{name} {r[-1]['wall_s']:.1f} s" for name, r in runs.items()))
     return runs, starts
-
-
-def _first_clips(videos: Path, out: Path, count: int) -> Path:
-    """A folder with copies of the first ``count`` clips of ``videos`` (each with the files beside
-    it that share its name: sidecar, depth, ground truth)."""
-    out.mkdir(parents=True, exist_ok=True)
-    clips = sorted(p for p in videos.rglob("*") if p.suffix.lower() in VIDEO_SUFFIXES)[:count]
-    for clip in clips:
-        for f in clip.parent.glob(f"{clip.stem}.*"):
-            if f.is_file():
-                shutil.copy2(f, out / f.name)
-    return out
 
 
 def _with_local_ray(cpus: int, body):
