@@ -26,9 +26,16 @@ from typing import Any, BinaryIO, Callable, Iterable, Iterator
 
 import cv2
 import numpy as np
-from mcap.reader import make_reader
 
 from human2afford.media import MediaError, to_metres
+
+
+def _make_reader(f, **kwargs):
+    # imported when a recording is first read: a run over videos (or a rerun with nothing to do)
+    # never pays for the mcap package
+    from mcap.reader import make_reader
+
+    return make_reader(f, **kwargs)
 
 OpenInput = Callable[[str], Any]  # uri -> a seekable binary file object (a context manager)
 
@@ -197,7 +204,7 @@ def _messages(open_input: OpenInput, uris: list[str], topics: list[str]) -> Iter
     for uri in uris:
         try:
             with open_input(uri) as f:
-                reader = make_reader(f, validate_crcs=True)  # a corrupt chunk is refused, not decoded into noise
+                reader = _make_reader(f, validate_crcs=True)  # a corrupt chunk is refused, not decoded into noise
                 summary = reader.get_summary()
                 # log-time order is merged chunk by chunk from the chunk index; without one (an
                 # unchunked file) the reader would sort the whole file in memory, so file order is
@@ -249,7 +256,7 @@ def list_channels(open_input: OpenInput, uri: str) -> list[Channel]:
     """Every channel of the file, from its summary section (nothing else is read)."""
     try:
         with open_input(uri) as f:
-            summary = make_reader(f).get_summary()
+            summary = _make_reader(f).get_summary()
     except OSError:
         raise
     except Exception as e:  # bad magic, truncated or corrupt summary: the reader's errors have no common base

@@ -10,7 +10,6 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import BinaryIO, Iterable, Iterator
 
-import av
 import cv2
 import numpy as np
 
@@ -28,7 +27,16 @@ class VideoInfo:
     metadata: tuple[tuple[str, str], ...] = ()  # container and video-stream tags, lower-case keys
 
 
+def _av():
+    """PyAV, imported when a video is first opened: a rerun with nothing left to do never opens
+    one, and the import was a tenth of that whole command."""
+    import av
+
+    return av
+
+
 def _open_container(source: str | BinaryIO):
+    av = _av()
     try:
         return av.open(source, mode="r")
     except (av.error.FFmpegError, OSError, ValueError) as e:
@@ -64,6 +72,7 @@ def probe_video(source: str | BinaryIO, keep=None, keep_max_bytes: int = 0) -> V
     cannot be decoded.
     """
     container = _open_container(source)
+    av = _av()
     try:
         stream = _video_stream(container)
         rate = stream.average_rate or stream.guessed_rate or 30
@@ -106,6 +115,7 @@ def iter_frames(source: str | BinaryIO, indices: Iterable[int]) -> Iterator[tupl
     if not wanted:
         return
     container = _open_container(source)
+    av = _av()
     try:
         stream = _video_stream(container)
         pos = 0

@@ -129,9 +129,12 @@ class Storage:
         self.write_bytes(uri, sink.getvalue())  # the Arrow buffer itself: no copy to bytes first
 
     def read_table(self, uri: str, columns: list[str] | None = None) -> pa.Table:
-        """A Parquet file (only ``columns`` where given: the others are never read)."""
+        """A Parquet file (only ``columns`` where given: the others are never read). Read as one
+        file, not through ``pq.read_table``'s dataset layer: that imports ``pyarrow.dataset``
+        (75 ms, an eighth of a rerun that has nothing to do) for what is always a single file."""
         fs, path = self.fs(uri)
-        return pq.read_table(path, filesystem=fs, columns=columns)
+        with fs.open_input_file(path) as f:
+            return pq.ParquetFile(f).read(columns=columns)
 
     def delete(self, uri: str) -> None:
         fs, path = self.fs(uri)

@@ -83,7 +83,7 @@ def arrow_schema(model: type[BaseModel]) -> pa.Schema:
 class Record(BaseModel):
     """Base of every stored record: strict fields, Arrow round trip."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=False)
+    model_config = ConfigDict(extra="forbid", validate_assignment=False, defer_build=True)
 
     @classmethod
     def arrow_schema(cls) -> pa.Schema:

@@ -10,7 +10,6 @@ import math
 import posixpath
 import re
 
-import yaml
 from pydantic import ValidationError
 
 from human2afford.config import IngestConfig, digest
@@ -209,6 +208,8 @@ class McapIngest(SidecarIngest):
         storage = self.context.storage
         if not storage.exists(uri) or storage.size(uri) > self.config.max_sidecar_bytes:
             return []
+        import yaml  # only here: a rerun with nothing to do does not pay for it
+
         try:
             meta = yaml.safe_load(storage.read_bytes(uri).decode("utf-8"))
             paths = meta["rosbag2_bagfile_information"]["relative_file_paths"]
