@@ -6,6 +6,7 @@ ones are kept; sidecar depth ``.npz`` archives are read frame by frame from the 
 from __future__ import annotations
 
 import zipfile
+import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import BinaryIO, Iterable, Iterator
@@ -149,20 +150,27 @@ class DepthInfo:
     dtype: np.dtype
 
 
+# what a damaged .npz raises while it is opened or inflated: a bad CRC, a broken deflate stream
+# (zlib.error), an end of file mid-stream, a flipped compression method (NotImplementedError) or
+# encryption flag (RuntimeError) in a header; each found by fuzzing (tests/human2afford/test_fuzz.py)
+_ZIP_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, NotImplementedError, RuntimeError)
+
+
 def _open_depth_member(fileobj: BinaryIO):
     try:
         zf = zipfile.ZipFile(fileobj)
-    except (zipfile.BadZipFile, OSError, ValueError) as e:
+    except _ZIP_ERRORS as e:
         raise MediaError(f"depth file is not an .npz archive ({_short(e)})") from None
     names = zf.namelist()
     if "depth.npy" not in names:
         raise MediaError(f"depth .npz has no array 'depth' (has {sorted(n[:-4] for n in names)[:5]})")
-    member = zf.open("depth.npy")
     try:
+        member = zf.open("depth.npy")
         version = np.lib.format.read_magic(member)
         read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
         shape, fortran, dtype = read_header(member)
-    except (ValueError, OSError, zipfile.BadZipFile) as e:
+    except _ZIP_ERRORS as e:
+        zf.close()
         raise MediaError(f"depth array header unreadable ({_short(e)})") from None
     if len(shape) != 3:
         raise MediaError(f"depth must have shape [T, H, W], got {list(shape)}")
@@ -199,8 +207,8 @@ def iter_depth(fileobj: BinaryIO, indices: Iterable[int]) -> Iterator[tuple[int,
                 raise MediaError("depth array is truncated")
             pos += 1
             yield idx, to_metres(np.frombuffer(raw, dtype=info.dtype).reshape(info.height, info.width))
-    except zipfile.BadZipFile as e:
-        raise MediaError(f"depth archive corrupt ({_short(e)})") from None
+    except _ZIP_ERRORS as e:
+        raise MediaError(f"depth archive corrupt ({type(e).__name__}: {_short(e)})") from None
     finally:
         member.close()
         zf.close()

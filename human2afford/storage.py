@@ -91,6 +91,10 @@ class Storage:
         fs, path = self.fs(uri)
         return fs.get_file_info(path).type != pafs.FileType.NotFound
 
+    def is_file(self, uri: str) -> bool:
+        fs, path = self.fs(uri)
+        return fs.get_file_info(path).type == pafs.FileType.File
+
     def size(self, uri: str) -> int:
         fs, path = self.fs(uri)
         return fs.get_file_info(path).size or 0

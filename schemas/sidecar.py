@@ -5,6 +5,14 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+# records keep intrinsics and joints as float32: a finite float64 beyond this would be stored as
+# inf (found by fuzzing, tests/human2afford/test_fuzz.py: 1e308 passed here and failed downstream)
+FLOAT32_LIMIT = 3.4e38
+
+
+def _storable(x: float) -> bool:
+    return math.isfinite(x) and abs(x) < FLOAT32_LIMIT
+
 
 class Intrinsics(BaseModel):
     model_config = ConfigDict(extra="ignore")
@@ -16,8 +24,8 @@ class Intrinsics(BaseModel):
     @field_validator("fx", "fy", "cx", "cy")
     @classmethod
     def _finite(cls, v: float) -> float:
-        if not math.isfinite(v):
-            raise ValueError("must be finite")
+        if not _storable(v):
+            raise ValueError(f"must be finite and under {FLOAT32_LIMIT:g} in magnitude")
         return v
 
 
@@ -49,8 +57,9 @@ class SidecarHand(BaseModel):
 def _joints(rows: list[list[float]], dim: int) -> list[list[float]]:
     if len(rows) != 21 or any(len(r) != dim for r in rows):
         raise ValueError(f"expected 21 joints of {dim} values, got {len(rows)} rows")
-    if not all(math.isfinite(x) for r in rows for x in r):
-        raise ValueError("joints contain NaN or inf")
+    flat = [x for r in rows for x in r]
+    if not (all(map(math.isfinite, flat)) and max(map(abs, flat), default=0.0) < FLOAT32_LIMIT):
+        raise ValueError(f"joints contain NaN or inf (or a value over {FLOAT32_LIMIT:g}, which float32 cannot hold)")
     return rows
 
 

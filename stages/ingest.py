@@ -130,13 +130,18 @@ class VideoIngest(SidecarIngest):
         uri = confined_join(ref.input_root, posixpath.dirname(ref.clip_uri), sidecar.depth)
         if uri is None:
             raise Reject("sidecar depth path leaves the input root; refused (never read)")
-        if not self.context.storage.exists(uri):
-            raise Reject(f"sidecar depth file {posixpath.basename(uri)} not found")
+        storage, name = self.context.storage, posixpath.basename(uri.rstrip("/")) or sidecar.depth
+        if not storage.exists(uri):
+            raise Reject(f"sidecar depth file {name} not found")
+        if not storage.is_file(uri):  # "." or "sub/..": a folder (found by fuzzing, tests/.../test_fuzz.py)
+            raise Reject(f"sidecar depth {sidecar.depth!r} is a folder, not an .npz file")
         try:
-            with self.context.storage.open_input(uri) as f:
+            with storage.open_input(uri) as f:
                 d = depth_info(f)
         except MediaError as e:
             raise Reject(f"sidecar depth: {e}") from None
+        except OSError as e:  # unreadable since the listing (permissions, gone)
+            raise Reject(f"sidecar depth {name} unreadable: {type(e).__name__}") from None
         if d.num_frames != info.num_frames:
             raise Reject(f"sidecar depth has {d.num_frames} frames but the video has {info.num_frames}")
         if (d.width, d.height) != (info.width, info.height):

@@ -7,8 +7,10 @@ import resource
 import socket
 import sys
 import time
+from types import SimpleNamespace
 
 import pyarrow as pa
+from pydantic import ValidationError
 
 from human2afford.dag import STAGE_BY_NAME, StageJob
 from human2afford.storage import Storage
@@ -38,9 +40,10 @@ def _stage_for(job: StageJob, storage: Storage) -> Stage:
 _LAST_WRITTEN: dict[str, pa.Table] = {}
 
 
-def _inputs(job: StageJob, manifest: ManifestStore, stage: Stage) -> list:
+def _inputs(job: StageJob, manifest: ManifestStore, stage: Stage) -> tuple[list, list[RejectRecord]]:
+    """The job's input records, and reject rows for those that no longer validate."""
     if job.upstream is None:
-        return list(job.shard.refs)
+        return list(job.shard.refs), []
     up_stage, up_key = job.upstream
     entry = manifest.entry(up_stage, job.shard.shard_id, up_key)
     if entry is None:
@@ -48,7 +51,28 @@ def _inputs(job: StageJob, manifest: ManifestStore, stage: Stage) -> list:
     table = _LAST_WRITTEN.get(entry.data_uri)
     if table is None:
         table = manifest.storage.read_table(entry.data_uri)
-    return stage.input_model.from_table(table)
+    return _validated(stage, table)
+
+
+def _validated(stage: Stage, table: pa.Table) -> tuple[list, list[RejectRecord]]:
+    """``table``'s rows as ``stage``'s input records. A row that does not validate (an upstream
+    stage wrote a value its column or model cannot hold: a bug, found by fuzzing) becomes that
+    record's reject row, "internal error", instead of failing the shard and the run."""
+    model = stage.input_model
+    try:
+        return model.from_table(table), []
+    except ValidationError:
+        pass
+    names = [n for n in model.model_fields if n in table.column_names]
+    records, rejects = [], []
+    for row in table.select(names).to_pylist():
+        try:
+            records.append(model.model_validate(row))
+        except ValidationError as e:
+            detail = str(e).strip()[:500]
+            rejects.append(stage.reject(SimpleNamespace(**row), f"internal error in {stage.name}: its input record "
+                                                                f"does not validate", detail))
+    return records, rejects
 
 
 def _write_output(storage: Storage, uri: str, table: pa.Table) -> None:
@@ -122,13 +146,14 @@ def run_job(job: StageJob, *_upstream_done: object) -> ShardEntry:
         return done
     stage = _stage_for(job, storage)
     started, cpu_started = time.perf_counter(), time.process_time()
-    records = _inputs(job, manifest, stage)
+    records, unreadable = _inputs(job, manifest, stage)
     result = stage.process_batch(records)
+    result.rejects[:0] = unreadable
     seconds = time.perf_counter() - started
     # CPU time beside wall time: on a shared machine the wall says little about the work itself
     cpu = round(time.process_time() - cpu_started, 4)
-    entry = manifest.new_entry(job.stage, job.shard.shard_id, job.key, len(records), len(result.outputs),
-                               len(result.rejects), seconds, cpu_seconds=cpu, **_where())
+    entry = manifest.new_entry(job.stage, job.shard.shard_id, job.key, len(records) + len(unreadable),
+                               len(result.outputs), len(result.rejects), seconds, cpu_seconds=cpu, **_where())
     _write_output(storage, entry.data_uri, stage.output_model.to_table(result.outputs))
     if result.rejects:
         storage.write_table(entry.rejects_uri, RejectRecord.to_table(result.rejects))

@@ -81,6 +81,10 @@ def test_reject_record_empty_table_has_schema():
     ({"hands": [{"frame": 0, "side": "right", "joints_cam": [[0, 0, 1]] * 20, "joints_uv": [[0, 0]] * 21}]}, "21 joints"),
     ({"hands": [{"frame": 0, "side": "right", "joints_cam": [[0, 0, float("nan")]] * 21, "joints_uv": [[0, 0]] * 21}]}, "NaN"),
     ({"hands": [{"frame": 0, "side": "middle", "joints_cam": [[0, 0, 1]] * 21, "joints_uv": [[0, 0]] * 21}]}, "side"),
+    # finite as float64, inf in the float32 columns records keep them in (found by fuzzing)
+    ({"hands": [{"frame": 0, "side": "right", "joints_cam": [[0, 0, 1e308]] * 21, "joints_uv": [[0, 0]] * 21}]}, "float32"),
+    ({"intrinsics": {"fx": 1e308, "fy": 500, "cx": 1, "cy": 1}}, "under 3.4e\\+38"),
+    ({"intrinsics": {"fx": 500, "fy": 500, "cx": -1e39, "cy": 1}}, "under 3.4e\\+38"),
 ])
 def test_sidecar_validation(payload, fragment):
     with pytest.raises(ValidationError, match=fragment):
