@@ -151,8 +151,9 @@ class DepthInfo:
 
 
 # what a damaged .npz raises while it is opened or inflated: a bad CRC, a broken deflate stream
-# (zlib.error), an end of file mid-stream, a flipped compression method (NotImplementedError) or
-# encryption flag (RuntimeError) in a header; each found by fuzzing (tests/human2afford/test_fuzz.py)
+# (zlib.error, found by fuzzing: tests/human2afford/test_fuzz.py), an end of file mid-stream, and
+# zipfile's answers to a flipped compression method (NotImplementedError) or encryption flag
+# (RuntimeError) in a header
 _ZIP_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, NotImplementedError, RuntimeError)
 
 
@@ -244,8 +245,8 @@ def encode_rgb(rgb: np.ndarray, fmt: str = "png", quality: int = 95) -> bytes:
         ok, buf = cv2.imencode(".png", bgr, list(PNG_RGB))
     assert ok
     data = buf.tobytes()
-    if fmt != "jpeg":  # lossless: what a decode of these bytes gives is this image
-        _RGB_DECODES.remember(data, rgb)
+    if fmt != "jpeg" and rgb.dtype == np.uint8 and rgb.shape[2:] == (3,):
+        _RGB_DECODES.remember(data, rgb)  # lossless: what a decode of these bytes gives is this image
     return data
 
 
@@ -328,7 +329,8 @@ def encode_depth(depth_m: np.ndarray) -> bytes:
     ok, buf = cv2.imencode(".png", mm, list(PNG_DEPTH))
     assert ok
     data = buf.tobytes()
-    _DEPTH_DECODES.remember(data, _mm_to_metres(mm))
+    if mm.ndim == 2:  # what decode_depth gives for these bytes
+        _DEPTH_DECODES.remember(data, _mm_to_metres(mm))
     return data
 
 
@@ -343,7 +345,8 @@ def encode_mask(mask: np.ndarray) -> bytes:
     ok, buf = cv2.imencode(".png", m)
     assert ok
     data = buf.tobytes()
-    _MASK_DECODES.remember(data, m > 127)
+    if m.ndim == 2:  # what decode_mask gives for these bytes
+        _MASK_DECODES.remember(data, m > 127)
     return data
 
 
