@@ -147,7 +147,8 @@ def test_mutated_clips_become_samples_or_rejects_never_internal_errors(synth_cli
     # the mutations that leave a clip usable (a few bytes of the video, a hand dropped, an odd but
     # valid value) still give samples, and others are refused past ingest: the fuzz reaches the
     # later stages, not only ingest's checks. (How many give a sample is not pinned: 13 of the 36
-    # when this test runs alone, 8 in a whole `make test` session; see issue #7's note.)
+    # when this test runs alone, 6-8 in longer sessions, since the synth clip's H.264 bytes are
+    # not the same from one generation to the next; see issue #7's note.)
     assert len(sampled) >= MUTANTS // 9, (sorted(sampled), rejected)
     stages = {r["stage"] for r in report["rejected"]}
     assert "ingest" in stages and len(stages - {"ingest"}) >= 1, stages
