@@ -294,7 +294,7 @@ def _decode_rgb(data: bytes) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
-def _decode_depth_mm(data: bytes) -> np.ndarray:
+def _decode_depth(data: bytes) -> np.ndarray:
     mm = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if mm is None or mm.dtype != np.uint16:
         raise MediaError("depth bytes are not a 16-bit PNG")
@@ -313,7 +313,7 @@ def _decode_mask(data: bytes) -> np.ndarray:
 
 
 _RGB_DECODES = _RecentDecodes(_decode_rgb)
-_DEPTH_DECODES = _RecentDecodes(_decode_depth_mm)
+_DEPTH_DECODES = _RecentDecodes(_decode_depth)
 _MASK_DECODES = _RecentDecodes(_decode_mask)
 
 

@@ -10,8 +10,9 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 FLOAT32_LIMIT = 3.4e38
 
 
-def _storable(x: float) -> bool:
-    return math.isfinite(x) and abs(x) < FLOAT32_LIMIT
+def _storable(values: list[float]) -> bool:
+    """Every value finite and within float32 (map, not a generator: a clip's ~6,000 joint values)."""
+    return all(map(math.isfinite, values)) and max(map(abs, values), default=0.0) < FLOAT32_LIMIT
 
 
 class Intrinsics(BaseModel):
@@ -24,7 +25,7 @@ class Intrinsics(BaseModel):
     @field_validator("fx", "fy", "cx", "cy")
     @classmethod
     def _finite(cls, v: float) -> float:
-        if not _storable(v):
+        if not _storable([v]):
             raise ValueError(f"must be finite and under {FLOAT32_LIMIT:g} in magnitude")
         return v
 
@@ -57,8 +58,7 @@ class SidecarHand(BaseModel):
 def _joints(rows: list[list[float]], dim: int) -> list[list[float]]:
     if len(rows) != 21 or any(len(r) != dim for r in rows):
         raise ValueError(f"expected 21 joints of {dim} values, got {len(rows)} rows")
-    flat = [x for r in rows for x in r]
-    if not (all(map(math.isfinite, flat)) and max(map(abs, flat), default=0.0) < FLOAT32_LIMIT):
+    if not _storable([x for r in rows for x in r]):
         raise ValueError(f"joints contain NaN or inf (or a value over {FLOAT32_LIMIT:g}, which float32 cannot hold)")
     return rows
 

@@ -57,7 +57,7 @@ def test_a_decode_of_what_was_just_encoded_is_the_decoders_own_answer():
     depth[0, :5] = [np.nan, np.inf, -1, 0, 65.5356]
     mask = rng.random((37, 53)) > 0.5
     for encode, decode, fresh, image in (
-            (encode_rgb, decode_rgb, media._decode_rgb, rgb), (encode_depth, decode_depth, media._decode_depth_mm, depth),
+            (encode_rgb, decode_rgb, media._decode_rgb, rgb), (encode_depth, decode_depth, media._decode_depth, depth),
             (encode_mask, decode_mask, media._decode_mask, mask)):
         data = encode(image)
         memo, truth = decode(data), fresh(data)
