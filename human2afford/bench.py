@@ -221,6 +221,8 @@ def hold_start(src: Path, dst: Path, frames: int) -> Path:
     import av
     import numpy as np
 
+    from human2afford.synth.writer import X264_OPTIONS
+
     (video,) = sorted(src.glob("*.mp4"))
     name = video.stem
     dst.mkdir(parents=True, exist_ok=True)
@@ -229,7 +231,7 @@ def hold_start(src: Path, dst: Path, frames: int) -> Path:
     if lead < 0:
         raise ConfigError(f"--long-frames {frames} is shorter than the short clip ({len(src_frames)} frames)")
     with av.open(str(dst / video.name), "w") as out:
-        stream = out.add_stream("libx264", rate=30, options={"crf": "18", "preset": "fast", "threads": "1"})
+        stream = out.add_stream("libx264", rate=30, options=X264_OPTIONS)
         stream.height, stream.width = src_frames[0].shape[:2]
         stream.pix_fmt = "yuv420p"
         for rgb in [src_frames[0]] * lead + src_frames:

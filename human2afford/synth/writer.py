@@ -45,6 +45,15 @@ EPOCH_NS = 1_700_000_000 * 10**9  # recordings carry wall-clock-like log times
 DEPTH_DELAY_NS = 3_000_000  # the depth message of a frame is logged 3 ms after its colour one, as a real sensor's
 
 
+# One encoder thread is not enough for byte-identical H.264 per seed: libx264's SIMD code wrote
+# different bytes for the same frames from one encode to the next (2 to 8 of 8 encodes of a clip's 60
+# frames differed, decoded pixels up to 48 levels apart; without macroblock-tree rate control it
+# did not happen), and its output differs from its plain C code's, so it would also depend on the
+# CPU's instruction set. The plain C code (asm=0) gave the same bytes in every encode, at 3.5x the
+# encode time: 2.1 against 0.6 s for a 480x360 clip of 60 frames, which takes ~4 s to render.
+X264_OPTIONS = {"crf": "18", "preset": "fast", "threads": "1", "x264-params": "asm=0"}
+
+
 class _Mp4Sink:
     """NAME.mp4 (H.264) and NAME.depth.npz (uint16 mm, written at the end)."""
 
@@ -57,7 +66,7 @@ class _Mp4Sink:
         self.sidecar_leaves_out = () if with_depth else ("depth",)
         self.depth = np.zeros((frames, h, w), np.uint16)
         self.container = av.open(str(self.path), "w")
-        self.stream = self.container.add_stream("libx264", rate=FPS, options={"crf": "18", "preset": "fast", "threads": "1"})  # one thread: byte-identical per seed
+        self.stream = self.container.add_stream("libx264", rate=FPS, options=X264_OPTIONS)
         self.stream.width, self.stream.height, self.stream.pix_fmt = w, h, "yuv420p"
 
     def write(self, t: int, rgb: np.ndarray, depth_mm: np.ndarray, K) -> None:

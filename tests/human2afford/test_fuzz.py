@@ -60,8 +60,8 @@ def _sidecar_mutation(rng: random.Random, side: dict) -> tuple[dict, str]:
 
 def _at(rng: random.Random, lo: int, hi: int) -> int:
     """A position in [lo, hi) from one draw whatever the range: ``randrange`` takes more random
-    bits for a longer range, so files whose length varies (the synth clip's H.264 bytes do from
-    one generation to the next) would change every later mutant."""
+    bits for a longer range, so a file of another length (a synth clip's video from another
+    PyAV build) would change every later mutant."""
     return lo + int(rng.random() * (hi - lo))
 
 
@@ -151,9 +151,9 @@ def test_mutated_clips_become_samples_or_rejects_never_internal_errors(synth_cli
     assert not internal, internal
     # the mutations that leave a clip usable (a few bytes of the video, a hand dropped, an odd but
     # valid value) still give samples, and others are refused past ingest: the fuzz reaches the
-    # later stages, not only ingest's checks. (How many of the damaged videos still give one is
-    # not pinned: the synth clip's H.264 bytes are not the same from one generation to the next;
-    # see issue #7's note. The sidecar and depth mutants are the same in every session.)
-    assert len(sampled) >= MUTANTS // 12, (sorted(sampled), rejected)
+    # later stages, not only ingest's checks. The mutants are the same in every session (synth's
+    # H.264 bytes are, see synth/writer.X264_OPTIONS): 10 of them give a sample here, alone or in
+    # a longer session; the bar leaves room for another CPU's OpenCV code paths.
+    assert len(sampled) >= 8, (sorted(sampled), rejected)
     stages = {r["stage"] for r in report["rejected"]}
     assert "ingest" in stages and len(stages - {"ingest"}) >= 1, stages

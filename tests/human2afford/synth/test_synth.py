@@ -18,6 +18,7 @@ from human2afford.synth import scene as sc
 from human2afford.synth.hand import CHAIN, HandModel, pair_frame_local
 from human2afford.synth.primitives import Box, Capsule, Cylinder
 from human2afford.synth.rigid import random_rotation
+from human2afford.synth.writer import SINKS
 
 SEED, SIZE, FRAMES, CLIPS = 3, (160, 120), 34, 3
 TIPS = {"thumb": 4, "index": 8, "middle": 12}
@@ -104,9 +105,29 @@ def test_deterministic_and_clips_differ(out, tmp_path):
         for suffix in (".json", ".gt.json", ".depth.npz", ".mask0.png"):
             a = (out / f"clip_{i:04d}{suffix}").read_bytes()
             assert a == (tmp_path / f"clip_{i:04d}{suffix}").read_bytes(), suffix
-        assert np.array_equal(decode(mp4), decode(out / mp4.name))
+        assert mp4.read_bytes() == (out / mp4.name).read_bytes()
     gts = [load(out, i)[1] for i in range(CLIPS)]
     assert len({json.dumps(g["contact_uv"]) for g in gts}) == CLIPS
+
+
+def test_h264_bytes_are_the_same_every_time(tmp_path):
+    """The same frames give the same mp4 bytes in every encode (libx264's SIMD code did not: about
+    one encode in three of these frames differed). A textured pattern that moves, at 320x240,
+    so that motion search and rate control have work to do."""
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), (0, 0), 3)
+    texture = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX)
+    frames = [texture[2 * t:2 * t + 240, 3 * t:3 * t + 320].copy() for t in range(40)]
+    for t, f in enumerate(frames):
+        cv2.circle(f, (40 + 5 * t, 120), 30, (255, 40, 40), -1)
+    encodes = set()
+    for k in range(8):
+        sink = SINKS["mp4"](tmp_path, f"c{k}", (320, 240), len(frames), with_depth=False)
+        for t, f in enumerate(frames):
+            sink.write(t, f, np.zeros((240, 320), np.uint16), None)
+        sink.close()
+        encodes.add((tmp_path / f"c{k}.mp4").read_bytes())
+    assert len(encodes) == 1
 
 
 def test_sidecar_joints_project_to_joints_uv(out):
