@@ -3,8 +3,8 @@ the same clips (synthesised, or ``--videos DIR``).
 
 What runs, in order (each full run into a fresh output folder):
 
-1. ``repeats`` rounds, each of three full runs: the serial executor in this process (seconds per
-   clip per stage), Ray with 1 CPU and Ray with 2 CPUs (each a local instance started for the
+1. ``repeats`` rounds, each of three full runs: the serial executor in a fresh process (seconds
+   per clip per stage), Ray with 1 CPU and Ray with 2 CPUs (each a local instance started for the
    run, its start timed apart as ``ray_start_s``, not inside the run);
 2. ``h2a run`` again (a subprocess, the command a user types) on the finished 2-worker run: the
    whole command's wall time over the full run's (``resume_vs_full``);
@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -134,25 +135,26 @@ def _timed_rounds(opts: BenchOptions, videos: Path, work: Path, log) -> tuple[di
     serial runs, then three of each Ray made the ratios measure the machine's drift: 1.56 to 1.90
     for the same code). Every run writes into a fresh folder.
 
-    Each run follows an untimed full warm-up run of the same executor in the same processes: the
-    first run in a process pays the imports, the stages' setup and the first touch of the memory
-    its caches grow to (a fresh worker on this VM faulted in ~700 MB, and first-touched memory
-    costs the host's time: two fresh workers took 1.2-1.7x the CPU seconds of one warm worker for
-    the same work), which a long run pays once. The serial executor warms up once, in this process;
-    each Ray run has its own local instance (started and timed apart, ``ray_start_s``)."""
+    Each timed run has processes of its own, which an untimed full warm-up run of the same
+    executor went through first: the serial executor a fresh process (``_serial_in_fresh_process``),
+    each Ray run its own local instance (started and timed apart, ``ray_start_s``). The first run
+    in a process pays the imports, the stages' setup and the first touch of the memory its caches
+    grow to (a fresh worker on this VM faulted in ~700 MB, and first-touched memory costs the
+    host's time: two fresh workers took 1.2-1.7x the CPU seconds of one warm worker for the same
+    work), which a long run pays once. The warm-ups' outputs are deleted at once (see
+    ``_warm_up``)."""
     for name in ("serial", "ray1", "ray2"):
         if (work / "runs" / f"{name}-0").exists():
             raise ConfigError(f"{work / 'runs'} holds runs: give a fresh --work folder")
-    log(f"serial warm-up run: {_run(videos, work / 'runs' / 'serial-warmup', 'serial', 1, opts.shard_size)['wall_s']:.1f} s (not counted)")
     runs: dict[str, list[dict]] = {"serial": [], "ray1": [], "ray2": []}
     starts: dict[str, list[float]] = {"ray1": [], "ray2": []}
     for i in range(opts.repeats):
-        runs["serial"].append(_run(videos, work / "runs" / f"serial-{i}", "serial", 1, opts.shard_size))
+        runs["serial"].append(_serial_in_fresh_process(videos, work / "runs", i, opts.shard_size))
         for workers in (1, 2):
             name = f"ray{workers}"
 
             def warm_then_run(name=name, workers=workers):
-                _run(videos, work / "runs" / f"{name}-warmup-{i}", "ray", workers, opts.shard_size)
+                _warm_up(videos, work / "runs" / f"{name}-warmup-{i}", "ray", workers, opts.shard_size)
                 return _run(videos, work / "runs" / f"{name}-{i}", "ray", workers, opts.shard_size)
 
             run, start = _with_local_ray(workers, warm_then_run)
@@ -160,6 +162,34 @@ def _timed_rounds(opts: BenchOptions, videos: Path, work: Path, log) -> tuple[di
             starts[name].append(start)
         log(f"round {i + 1}/{opts.repeats}: " + ", ".join(f"{name} {r[-1]['wall_s']:.1f} s" for name, r in runs.items()))
     return runs, starts
+
+
+def _warm_up(videos: Path, out: Path, executor: str, workers: int, shard_size: int) -> None:
+    """An untimed full run, its output deleted at once. On this VM, memory the kernel has to find
+    anew for a run costs the host's time. After two serial runs in the driver process, their
+    shards and a warm-up's left in the page cache, a 2-worker run's workers spent 0.6-1.2 s in
+    the kernel instead of 0.1-0.2 s (zeroing fresh pages and copying shard writes into the page
+    cache: 12 % of a system-wide profile's samples, against 0.4 %), and the run took 5.4-6.3 s
+    instead of 4.2-4.6 s; the 1-worker run did not move. Deleting the serial runs' outputs,
+    freeing the driver's caches, or deleting the warm-up's output each gave 4.4 s again."""
+    _run(videos, out, executor, workers, shard_size)
+    shutil.rmtree(out, ignore_errors=True)
+
+
+def _serial_in_fresh_process(videos: Path, runs: Path, i: int, shard_size: int) -> dict:
+    """Round ``i``'s serial run, timed in a fresh process after a warm-up there, as each Ray run
+    has a Ray instance of its own: run in this process, the serial executor's caches and memory
+    stayed here and made the Ray runs after it slower (see ``_warm_up``)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(_warm_then_run_serial, videos, runs, i, shard_size).result()
+
+
+def _warm_then_run_serial(videos: Path, runs: Path, i: int, shard_size: int) -> dict:
+    _warm_up(videos, runs / f"serial-warmup-{i}", "serial", 1, shard_size)
+    return _run(videos, runs / f"serial-{i}", "serial", 1, shard_size)
 
 
 def _with_local_ray(cpus: int, body):
