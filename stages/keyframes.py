@@ -10,8 +10,10 @@ Annotated path (``sidecar``): given hand joints and sensor depth.
   of a side grasp is on a face the camera cannot see).
 - I_c: within each spell of frames where two of thumb/index/middle touch, the first frame of the
   first run of ``rest_frames`` frames in which the hand neither changes shape (joint-to-joint
-  distances) nor moves, preferring a run that follows the fingers closing. Several spells (and
-  both hands) give several contact events.
+  distances) nor moves, preferring a run that follows the fingers closing. With noisy joints
+  (tested over a window, on smoothed joints), a run that a few frames of shape change join to the
+  next run is a pause of a slow closing, not the grasp. Several spells (and both hands) give
+  several contact events.
 - I_p: the latest earlier frame, at most ``max_gap_s`` before, in which the hand leaves the
   region around the touching tips free and nothing (an arm) stands in front of the remembered scene
   there.
@@ -266,11 +268,32 @@ class SidecarKeyframes(Backend):
                 continue
             long_enough = [r for r in runs if len(r) >= cfg.rest_frames]
             after_closing = [r for r in runs if any(f < r[0] for f in changing)]
-            preferred = ([r for r in long_enough if r in after_closing] or long_enough or after_closing
-                         or [max(runs, key=len)])
+            closed = [r for r in long_enough if r in after_closing]
+            if window > 1:
+                closed = self._closing_pauses_dropped(closed, changing, 2 * cfg.rest_frames)
+                after_closing = self._closing_pauses_dropped(after_closing, changing, 2 * cfg.rest_frames)
+            preferred = closed or long_enough or after_closing or [max(runs, key=len)]
             run = preferred[0]
             events.append(self._settled(hands, run, speed_m, motion_m) if window > 1 else run[0])
         return events
+
+    @staticmethod
+    def _closing_pauses_dropped(runs: list[list[int]], changing: set[int], gap: int) -> list[list[int]]:
+        """``runs`` (resting, after the fingers closed) without those that the closing goes on
+        from: a run followed by at most ``gap`` frames, all of them changing shape, and then by
+        another of the runs. With noisy joints a slow closing's steps are within the rest
+        limits, so it reads as pauses between a few frames of change: a synth clip with 1 mm of
+        joint noise rested at 38-40, changed at 41-42 and rested at 43-48, its fingers closed at
+        45; another rested at 26-30, changed at 31-34 and rested at 35-39, closed at 37. (A change
+        between two frames flags up to ``rest_frames`` windows, hence a gap of twice that.) A
+        grasp held, then moved or let go, is followed by motion, not straight by another rest."""
+        kept = []
+        for r, nxt in zip(runs, runs[1:] + [None]):
+            between = range(r[-1] + 1, nxt[0]) if nxt is not None else None
+            if between is not None and len(between) <= gap and all(f in changing for f in between):
+                continue
+            kept.append(r)
+        return kept
 
     @staticmethod
     def _settled(hands: dict[int, Hand], run: list[int], speed_m: float, motion_m: float) -> int:

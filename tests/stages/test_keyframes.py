@@ -365,3 +365,21 @@ def test_a_noisy_grasp_settles_where_its_closing_has_added_up():
     run = list(range(10, 19))
     assert SidecarKeyframes._settled(hands, run, speed_m=0.0015, motion_m=0.002) == 13
     assert SidecarKeyframes._settled(hands, run, speed_m=0.01, motion_m=0.01) == 10  # all within: the run's start
+
+
+def test_a_pause_in_a_noisy_closing_is_not_the_grasp():
+    """Rests joined by a few frames of shape change are a slow closing's pauses: the last of them
+    is the grasp. A rest followed by motion (the hand moved on, or let go) stays, and so does
+    one followed by a change longer than the gap."""
+    from stages.keyframes import SidecarKeyframes
+
+    drop = SidecarKeyframes._closing_pauses_dropped
+    closing = [[38, 39, 40], [43, 44, 45, 46, 47, 48]]
+    assert drop(closing, changing={37, 41, 42}, gap=6) == [[43, 44, 45, 46, 47, 48]]
+    # frames 41-42 not all changing (one moved): the hand went on, the first rest is a grasp
+    assert drop(closing, changing={37, 41}, gap=6) == closing
+    # a change longer than the gap: a regrasp, not one closing
+    assert drop([[10, 11, 12], [20, 21, 22]], changing=set(range(13, 20)), gap=6) == [[10, 11, 12], [20, 21, 22]]
+    # three pauses of one closing
+    assert drop([[1, 2, 3], [5, 6, 7], [9, 10, 11]], changing={4, 8}, gap=6) == [[9, 10, 11]]
+    assert drop([[1, 2, 3]], changing={4}, gap=6) == [[1, 2, 3]]
