@@ -80,17 +80,26 @@ def hand_similarity(uv_a: np.ndarray, uv_b: np.ndarray) -> np.ndarray | None:
     return m
 
 
-def moved_with(rgb_a: np.ndarray, rgb_b: np.ndarray, m: np.ndarray, match_tol: int, change_tol: int) -> np.ndarray:
+def moved_with(rgb_a: np.ndarray, rgb_b: np.ndarray, m: np.ndarray, match_tol: int, change_tol: int,
+               arrived: bool = False) -> np.ndarray:
     """(H, W) bool over frame a: pixels that the 2x3 motion ``m`` carries onto matching colour in
     frame b (max channel difference under ``match_tol``) while frame b differs there (over
     ``change_tol``), i.e. pixels that went along with the motion rather than staying as background.
-    Frames (H, W, 3) uint8."""
+    ``arrived``: also where they land, frame b must differ from frame a (something came there).
+    Without it, background just ahead of a moving object passes on a smooth background: the
+    object covers it in b, and where the motion carries it, b shows more of the same background,
+    which matches. Frames (H, W, 3) uint8."""
     h, w = rgb_a.shape[:2]
-    back = cv2.warpAffine(rgb_b, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                          borderMode=cv2.BORDER_REPLICATE)
-    matches = max_channel_difference(back, rgb_a) < match_tol
-    changed = max_channel_difference(rgb_b, rgb_a) > change_tol
-    return matches & changed
+
+    def carried(img):
+        return cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_REPLICATE)
+
+    back = carried(rgb_b)
+    went = (max_channel_difference(back, rgb_a) < match_tol) & (max_channel_difference(rgb_b, rgb_a) > change_tol)
+    if arrived:
+        went &= max_channel_difference(back, carried(rgb_a)) > change_tol
+    return went
 
 
 def max_channel_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -240,18 +240,22 @@ def grow_into(region: np.ndarray, allowed: np.ndarray, px: int) -> np.ndarray:
     return np.isin(labels, keep[keep > 0])
 
 
-def moved_with_hand(context, cfg: MaskConfig, record: DepthRecord, hand_c: Hand, k: Intrinsics) -> np.ndarray | None:
+def moved_with_hand(context, cfg: MaskConfig, record: DepthRecord, hand_c: Hand, k: Intrinsics,
+                    arrived: bool = False) -> np.ndarray | None:
     """(H, W) bool at I_c: the pixels that move with the hand after contact (the hand's own
     similarity motion carries them onto matching colour in a later frame g, and the image
     there changed, so they are not static background), hand and forearm left out. None when
-    the hand does not move far enough within a second."""
+    the hand does not move far enough within a second. ``arrived``: also the image where they
+    land changed (``motion.moved_with``): without it the background just ahead of the lifted
+    object passes too (see ``MotionGrabCutMask``)."""
     later = _hand_motion_after(cfg, record, hand_c)
     if later is None:
         return None
     g, m, hand_g = later
     rgb_c = decode_rgb(record.rgb_c)
     h, w = rgb_c.shape[:2]
-    went = moved_with(rgb_c, read_rgb_frames(context, record, [g])[g], m, cfg.motion_match_tol, cfg.motion_change_tol)
+    went = moved_with(rgb_c, read_rgb_frames(context, record, [g])[g], m, cfg.motion_match_tol, cfg.motion_change_tol,
+                      arrived)
     body = arm_and_hand(hand_c, (h, w), k.fx, 0.008, 6, 6.0) | arm_and_hand(hand_g, (h, w), k.fx, 0.008, 6, 6.0)
     out = cv2.morphologyEx((went & ~body).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     return out.astype(bool) if out.sum() >= 20 else None
@@ -625,7 +629,12 @@ class MotionGrabCutMask(Backend):
         return out
 
     def _moved_with_hand(self, record: DepthRecord, hand_c: Hand, k: Intrinsics) -> np.ndarray | None:
-        return moved_with_hand(self.context, self.config, record, hand_c, k)
+        """What moved with the hand, where the image it lands on changed too. The pixels just
+        ahead of the lifted object pass the plain test on a smooth background (wood, a
+        low-contrast checker) and seeded it: GrabCut then took that background (a mug on a
+        checker floor: IoU 0.58 with them, 0.98 without them). The depth path keeps the plain
+        test: there it decides what moved with a fixture, and it was tuned with it."""
+        return moved_with_hand(self.context, self.config, record, hand_c, k, arrived=True)
 
     def _grabcut(self, rgb: np.ndarray, tips: np.ndarray, moving: np.ndarray | None, hand_p: np.ndarray,
                  palm: float) -> np.ndarray | None:

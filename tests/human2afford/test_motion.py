@@ -28,3 +28,22 @@ def test_moved_with_finds_the_pixels_carried_by_the_motion():
     went = moved_with(a, b, shift, match_tol=10, change_tol=10)
     assert went[22:38, 22:38].mean() > 0.95
     assert went[:15].mean() < 0.02 and went[45:].mean() < 0.02
+
+
+def test_moved_with_arrived_leaves_out_the_smooth_background_ahead_of_the_object():
+    """On a smooth background the strip the object moves into passes the plain test (covered in b,
+    carried onto more of the same background, which matches); with ``arrived`` it does not, since
+    nothing came where it lands. The textured object's own pixels pass both."""
+    rng = np.random.default_rng(3)
+    a = np.full((60, 80, 3), 120, np.uint8) + rng.integers(0, 4, (60, 80, 3), dtype=np.uint8)
+    b = a.copy()
+    square = rng.integers(0, 256, (20, 20, 3), dtype=np.uint8)
+    a[20:40, 20:40] = square
+    b[20:40, 28:48] = square
+    shift = np.array([[1, 0, 8], [0, 1, 0]], np.float64)
+    plain = moved_with(a, b, shift, match_tol=18, change_tol=30)
+    arrived = moved_with(a, b, shift, match_tol=18, change_tol=30, arrived=True)
+    ahead = (slice(22, 38), slice(41, 47))  # background in a, the square in b
+    assert plain[ahead].mean() > 0.9 and arrived[ahead].mean() < 0.05
+    assert plain[22:38, 22:38].mean() > 0.9 and arrived[22:38, 22:38].mean() > 0.9
+    assert not arrived[:15].any() and not arrived[45:].any()
