@@ -117,6 +117,7 @@ class KeyframesConfig(StageConfig):
     noise_factor: float = Field(2.5, gt=0, description="the rest limits are raised to this many times the joints' noise floor (the 10th percentile of their frame-to-frame changes) when that is larger")
     closing_frac: float = Field(0.05, gt=0, description="the fingers have closed when the hand's 2-D shape changed by this much (key-joint distances over the palm length) since the hand last travelled")
     region_frac: float = Field(0.25, gt=0, description="the contact region: this fraction of the palm length around the touching tips")
+    patch_frac: float = Field(0.1, gt=0, description="pixel path: I_p otherwise (a hand that starts at the part, as at a handle): the latest frame that leaves the contact patch, this fraction of the palm length around the touching tips, free")
     arm_length_frac: float = Field(2.5, ge=0, description="the forearm is drawn this many palm lengths beyond the wrist (it hides the object too)")
     verify_shift_frac: float = Field(0.5, gt=0, description="after contact, once the hand has moved this many palm lengths, the contact patch must have moved with it (a grasp) rather than stayed (a brush)")
     grasp_follow_frac: float = Field(0.05, gt=0, description="a grasp: once the hand moved away, at least this many pixels near the fingertips (in units of the palm length squared) went with it")

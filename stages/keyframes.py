@@ -33,7 +33,8 @@ Pixel path (``pixels``): no depth; the hands given by the sidecar or estimated p
   the hand or stayed) must have moved with it (a hand that stays at
   rest on the object to the end of the clip counts as a grasp).
 - I_p: the latest earlier frame in which neither hand (with its forearm) covers the contact region
-  around the tips; the camera's motion between I_p and I_c, measured on the background, must stay
+  around the tips, else (a hand that starts at the part) the smaller contact patch
+  (``patch_frac``); the camera's motion between I_p and I_c, measured on the background, must stay
   within ``max_camera_rotation_deg`` and ``max_camera_shift_frac``.
 - A slot for a VLM verifier of the candidate frames (``verifier``); the offline default has none.
 """
@@ -787,12 +788,13 @@ class PixelKeyframes(Backend):
                 return True
         return False
 
-    def _region(self, hand_c: Hand, shape: tuple[int, int]) -> np.ndarray:
-        """(H, W) bool: the hull of the thumb/index/middle tips at I_c, ``region_frac`` palms wider."""
+    def _region(self, hand_c: Hand, shape: tuple[int, int], frac: float | None = None) -> np.ndarray:
+        """(H, W) bool: the hull of the thumb/index/middle tips at I_c, ``frac`` (``region_frac``)
+        palms wider."""
         tips = np.rint(hand_c.joints_uv[list(TIP_IDS)]).astype(np.int32)
         area = np.zeros(shape, np.uint8)
         cv2.fillConvexPoly(area, cv2.convexHull(tips), 1)
-        r = max(2, int(round(self.config.region_frac * palm_px(hand_c))))
+        r = max(2, int(round((self.config.region_frac if frac is None else frac) * palm_px(hand_c))))
         return cv2.dilate(area, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
 
     def _silhouettes(self, hands: dict[str, dict[int, Hand]], f: int, shape: tuple[int, int], k: Intrinsics,
@@ -809,13 +811,25 @@ class PixelKeyframes(Backend):
 
     def _pre_contact_frame(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], e: PixelEvent,
                            k: Intrinsics) -> int | None:
-        """The latest frame before I_c with the contact region free of both hands and forearms."""
+        """The latest frame before I_c with the contact region free of both hands and forearms;
+        else, for a hand that starts at the part (a handle), the latest that leaves the contact
+        patch (``patch_frac``) free, as the annotated path does."""
         cfg = self.config
         shape = (record.height, record.width)
         earliest = self._earliest(record, e.contact)
-        for p in range(e.contact - cfg.min_gap_frames, earliest - 1, -1):
-            if not (self._silhouettes(hands, p, shape, k) & e.region).any():
-                return p
+        frames = range(e.contact - cfg.min_gap_frames, earliest - 1, -1)
+        covers: dict[int, np.ndarray] = {}  # drawn once, as far back as a pass looks
+
+        def covered(p: int, area: np.ndarray) -> bool:
+            if p not in covers:
+                covers[p] = self._silhouettes(hands, p, shape, k)
+            return bool((covers[p] & area).any())
+
+        patch = self._region(hands[e.side][e.contact], shape, cfg.patch_frac)
+        for area in (e.region, patch):
+            free = next((p for p in frames if not covered(p, area)), None)
+            if free is not None:
+                return free
         return None
 
     def _moved_away(self, hands: dict[int, Hand], c: int) -> int | None:

@@ -383,3 +383,40 @@ def test_a_pause_in_a_noisy_closing_is_not_the_grasp():
     # three pauses of one closing
     assert drop([[1, 2, 3], [5, 6, 7], [9, 10, 11]], changing={4, 8}, gap=6) == [[9, 10, 11]]
     assert drop([[1, 2, 3]], changing={4}, gap=6) == [[1, 2, 3]]
+
+
+def test_pixel_path_takes_the_contact_patch_when_the_hand_starts_at_the_part():
+    """A hand that starts next to the part (a handle) covers the contact region in every frame
+    before contact but leaves the smaller contact patch free: I_p is the latest frame that shows
+    the patch. A hand that covers the patch too gives none."""
+    from types import SimpleNamespace
+
+    from human2afford.config import KeyframesConfig
+    from stages.common import Hand
+    from stages.keyframes import PixelEvent, PixelKeyframes
+
+    shape = (120, 160)
+    joints = np.zeros((21, 2))
+    joints[:, 0], joints[:, 1] = 80, 60
+    joints[9] = (80, 100)  # the middle knuckle: a palm of 40 px from the wrist at (80, 60)
+    hand_c = Hand(20, "right", np.zeros((21, 3)), joints)
+    backend = PixelKeyframes(KeyframesConfig(), None)
+    region = backend._region(hand_c, shape)  # 10 px around the tips
+    patch = backend._region(hand_c, shape, backend.config.patch_frac)  # 4 px around them
+    ring = region & ~patch
+    assert ring.any() and patch.any()
+    record = SimpleNamespace(height=shape[0], width=shape[1], fps=30.0)
+    event = PixelEvent("right", 20, region)
+    hands = {"right": {20: hand_c}}
+
+    def silhouettes(covers):
+        return lambda hands, f, shape, k: covers.get(f, np.zeros(shape, bool))
+
+    backend._silhouettes = silhouettes({f: ring for f in range(20)})  # beside the tips all along
+    assert backend._pre_contact_frame(record, hands, event, None) == 19
+    backend._silhouettes = silhouettes({**{f: ring for f in range(20)}, 19: region, 18: patch})
+    assert backend._pre_contact_frame(record, hands, event, None) == 17
+    backend._silhouettes = silhouettes({f: region for f in range(20)})  # over the tips all along
+    assert backend._pre_contact_frame(record, hands, event, None) is None
+    backend._silhouettes = silhouettes({f: region for f in range(20) if f != 12})  # region free at 12
+    assert backend._pre_contact_frame(record, hands, event, None) == 12
