@@ -288,13 +288,11 @@ class SidecarKeyframes(Backend):
         45; another rested at 26-30, changed at 31-34 and rested at 35-39, closed at 37. (A change
         between two frames flags up to ``rest_frames`` windows, hence a gap of twice that.) A
         grasp held, then moved or let go, is followed by motion, not straight by another rest."""
-        kept = []
-        for r, nxt in zip(runs, runs[1:] + [None]):
-            between = range(r[-1] + 1, nxt[0]) if nxt is not None else None
-            if between is not None and len(between) <= gap and all(f in changing for f in between):
-                continue
-            kept.append(r)
-        return kept
+        def closing_goes_on(r: list[int], nxt: list[int]) -> bool:
+            between = range(r[-1] + 1, nxt[0])
+            return len(between) <= gap and all(f in changing for f in between)
+
+        return [r for r, nxt in zip(runs, runs[1:]) if not closing_goes_on(r, nxt)] + runs[-1:]
 
     @staticmethod
     def _settled(hands: dict[int, Hand], run: list[int], speed_m: float, motion_m: float) -> int:

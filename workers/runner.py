@@ -59,10 +59,6 @@ def _validated(stage: Stage, table: pa.Table) -> tuple[list, list[RejectRecord]]
     stage wrote a value its column or model cannot hold: a bug, found by fuzzing) becomes that
     record's reject row, "internal error", instead of failing the shard and the run."""
     model = stage.input_model
-    try:
-        return model.from_table(table), []
-    except ValidationError:
-        pass
     names = [n for n in model.model_fields if n in table.column_names]
     records, rejects = [], []
     for row in table.select(names).to_pylist():
