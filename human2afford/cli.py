@@ -59,7 +59,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run (or resume) the pipeline")
-    run.add_argument("--videos", required=True, help="directory or s3://bucket/prefix of clips")
+    run.add_argument("--videos", required=True, help="directory or s3://bucket/prefix of clips (videos, .mcap recordings, folders of numbered frames)")
     run.add_argument("--out", required=True, help="output directory or s3://bucket/prefix")
     _add_run_options(run)
 
@@ -90,9 +90,13 @@ def _parser() -> argparse.ArgumentParser:
     inspect.add_argument("--json", action="store_true", help="machine-readable output")
     inspect.add_argument("--s3-endpoint")
 
-    score = sub.add_parser("score", help="score a run's dataset against the clips' gt.json")
+    score = sub.add_parser("score", help="score a run's dataset against the clips' gt.json or by-eye labels")
     score.add_argument("out", help="the run's --out directory")
-    score.add_argument("--videos", required=True, help="the clips (with NAME.gt.json)")
+    truth = score.add_mutually_exclusive_group(required=True)
+    truth.add_argument("--videos", help="the clips (with NAME.gt.json)")
+    truth.add_argument("--labels", metavar="LABELS.json", help="by-eye labels (h2a-labels/1; README 'Scoring against labels')")
+    score.add_argument("--frame-tolerance", type=int, metavar="N", help="--labels: widen each contact window by N frames (default 0)")
+    score.add_argument("--box-margin", type=float, metavar="PX", help="--labels: widen each object box by PX pixels (default 0)")
     score.add_argument("--json", metavar="FILE", help="also write the full score here")
 
     export = sub.add_parser("export-mcap", help="write dataset samples as an MCAP file for Foxglove")
@@ -240,9 +244,10 @@ def _images_hint(videos: str) -> str:
         return ""
     images = sum(1 for p in Path(videos).rglob("*") if p.suffix.lower() in IMAGE_EXTENSIONS)
     if not images:
-        return " (clips are .mp4 .mov .mkv .webm .avi or .mcap files)"
+        return " (clips are .mp4 .mov .mkv .webm .avi or .mcap files, or folders of numbered frames)"
     return (f" ({images} still image(s): a contact event needs the frames before contact, so h2a run takes "
-            f"videos and .mcap recordings; `h2a hands` shows what the hand model finds in images)")
+            f"videos, .mcap recordings and folders of numbered frames (NAME/frame_0000000001.jpg ...); "
+            f"`h2a hands` shows what the hand model finds in images)")
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
@@ -271,8 +276,19 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 def cmd_score(args: argparse.Namespace) -> int:
     from human2afford.scoring import format_score, load_dataset_rows, score_dataset
 
-    report = score_dataset(load_dataset_rows(args.out), args.videos)
-    print(format_score(report))
+    if args.labels:
+        from human2afford.label_scoring import LabelScoreError, format_label_score, score_run
+
+        try:
+            report = score_run(args.out, args.labels, args.frame_tolerance or 0, args.box_margin or 0.0)
+        except LabelScoreError as e:
+            raise UsageError(str(e)) from None
+        print(format_label_score(report))
+    else:
+        if args.frame_tolerance is not None or args.box_margin is not None:
+            raise UsageError("--frame-tolerance and --box-margin go with --labels")
+        report = score_dataset(load_dataset_rows(args.out), args.videos)
+        print(format_score(report))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1, default=str))
     return 0

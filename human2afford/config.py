@@ -34,6 +34,7 @@ class IngestConfig(StageConfig):
     mcap_depth_topic: str | None = Field(None, description="depth image topic of .mcap recordings (default: found)")
     mcap_camera_info_topic: str | None = Field(None, description="CameraInfo / CameraCalibration topic (default: found)")
     mcap_sync_tolerance_s: float = Field(0.015, gt=0, description="a depth message at most this far in log time from a colour frame is its depth")
+    frames_fps: float = Field(30.0, gt=0, le=10_000, description="frame rate of a folder of numbered frames whose sidecar gives no 'fps' (videos and recordings carry their own). 30, the usual camera rate (phones, webcams, the synthetic clips); EPIC-KITCHENS rgb_frames are at their source video's rate, 50 fps (EPIC-KITCHENS-100's new recordings) or about 60 (most of EPIC-KITCHENS-55): set 50 or 60 here, or each video's fps in its sidecar")
 
 
 class HandPoseConfig(_Strict):
@@ -183,7 +184,7 @@ class MaskConfig(StageConfig):
     motion_match_tol: int = Field(18, ge=1, le=255, description="motion-grabcut: colour difference (0-255) under which a moved pixel matches")
     motion_change_tol: int = Field(30, ge=1, le=255, description="motion-grabcut: colour difference (0-255) over which a pixel changed")
     seed: int = 0
-    # --- grounded-sam2 (stages/mask_models.py) ---
+    # --- grounded-sam2 (stages/mask/models.py) ---
     grounding_dino_dir: str | None = Field(None, description="grounded-sam2: local transformers GroundingDINO directory (model + tokenizer files), e.g. IDEA-Research/grounding-dino-tiny")
     sam2_dir: str | None = Field(None, description="grounded-sam2: local transformers Sam2Model directory, e.g. facebook/sam2.1-hiera-small")
     box_threshold: float = Field(0.3, ge=0, le=1, description="grounded-sam2: a box counts when its best prompt-token score reaches this")

@@ -11,7 +11,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from human2afford import mcap_io
-from human2afford.media import MediaError, iter_depth, iter_frames
+from human2afford.media import MediaError, iter_depth, iter_frame_files, iter_frames
 from schemas import ClipRecord
 
 Frames = Iterator[tuple[int, np.ndarray]]
@@ -43,6 +43,13 @@ def recording_uris(record: ClipRecord) -> list[str]:
     return record.recording_uris or [record.clip_uri]
 
 
+def _folder_rgb(open_input: OpenInput, record: ClipRecord, indices: Iterable[int]) -> Frames:
+    """A frame folder: ``recording_uris`` holds its frame files in frame order (ingest's listing)."""
+    if not record.recording_uris:
+        raise MediaError("frame folder record lists no frame files")
+    yield from iter_frame_files(open_input, record.recording_uris, indices, (record.width, record.height))
+
+
 def _mcap_rgb(open_input: OpenInput, record: ClipRecord, indices: Iterable[int]) -> Frames:
     yield from mcap_io.iter_rgb(open_input, recording_uris(record), record.color_topic, indices)
 
@@ -55,6 +62,7 @@ def _mcap_depth(open_input: OpenInput, record: ClipRecord, indices: Iterable[int
 FRAME_SOURCES: dict[str, FrameSource] = {
     "video": FrameSource(_video_rgb, _sidecar_depth, "video", "sidecar depth"),
     "mcap": FrameSource(_mcap_rgb, _mcap_depth, "recording", "recording depth"),
+    "frames": FrameSource(_folder_rgb, _sidecar_depth, "frame folder", "sidecar depth"),
 }
 
 

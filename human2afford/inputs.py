@@ -1,10 +1,14 @@
-"""List the clips under ``--videos`` (a local directory or ``s3://bucket/prefix``)."""
+"""List the clips under ``--videos`` (a local directory or ``s3://bucket/prefix``): clip files,
+and folders of numbered frames, each one clip (the rule: human2afford/frame_folders.py)."""
 from __future__ import annotations
 
 import os
+import posixpath
+from collections import defaultdict
 
 import pyarrow.fs as pafs
 
+from human2afford.frame_folders import folder_uri, is_frame_folder, scan_local, scan_s3_files
 from human2afford.storage import Storage, is_s3, local_path_escapes
 from schemas import ClipRef
 from stages.ingest import CLIP_EXTENSIONS
@@ -25,7 +29,9 @@ def _printable(path: str) -> tuple[str, str | None]:
 
 
 def list_clips(videos: str, storage: Storage) -> list[ClipRef]:
-    """Every clip file, sorted by URI. Files that must not be read carry a ``listing_issue``."""
+    """Every clip file and frame folder, sorted by URI. Those that must not be read carry a
+    ``listing_issue``. A frame folder is not searched for other clips; when ``videos`` is itself
+    one, it is the one clip, with its parent as the input root (its sidecar lies there)."""
     if is_s3(videos):
         return _list_s3(videos.rstrip("/"), storage)
     return _list_local(os.path.abspath(videos))
@@ -34,9 +40,16 @@ def list_clips(videos: str, storage: Storage) -> list[ClipRef]:
 def _list_local(root: str) -> list[ClipRef]:
     if not os.path.isdir(root):
         raise FileNotFoundError(f"--videos {root}: no such directory")
+    parent = os.path.dirname(root)
+    if parent != root and _local_frame_folder(root):
+        return [_local_folder_ref(root, parent)]
     refs = []
     for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
-        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+        dirnames.sort()
+        frames = [d for d in dirnames if not d.startswith(".") and not os.path.islink(os.path.join(dirpath, d))
+                  and _local_frame_folder(os.path.join(dirpath, d))]  # a symlinked folder is not followed, as before
+        refs += [_local_folder_ref(os.path.join(dirpath, d), root) for d in frames]
+        dirnames[:] = [d for d in dirnames if not d.startswith(".") and d not in frames]  # not searched
         for name in sorted(filenames):
             if not _is_clip(name):
                 continue
@@ -53,12 +66,56 @@ def _list_local(root: str) -> list[ClipRef]:
     return sorted(refs, key=lambda r: r.clip_uri)
 
 
+def _local_frame_folder(path: str) -> bool:
+    try:
+        names = [e.name for e in os.scandir(path) if not e.is_dir(follow_symlinks=False)]
+    except OSError:
+        return False
+    return is_frame_folder(names, CLIP_EXTENSIONS)
+
+
+def _local_folder_ref(path: str, root: str) -> ClipRef:
+    """A local frame folder as one clip: size and mtime from its image files (a changed frame
+    re-curates it); a frame that must not be read is the folder's ``listing_issue``."""
+    shown, issue = _printable(path)
+    scan = scan_local(path, root)
+    return ClipRef(clip_uri=folder_uri(shown), input_root=root, size=scan.size, mtime_ns=scan.mtime_ns,
+                   listing_issue=issue or scan.unsafe)
+
+
 def _list_s3(root: str, storage: Storage) -> list[ClipRef]:
     fs, path = storage.fs(root)
     infos = fs.get_file_info(pafs.FileSelector(path, recursive=True, allow_not_found=True))
-    refs = []
+    by_dir: dict[str, list[pafs.FileInfo]] = defaultdict(list)
     for info in infos:
-        if info.type == pafs.FileType.File and _is_clip(info.base_name):
-            mtime = int(info.mtime.timestamp() * 1e9) if info.mtime else 0
-            refs.append(ClipRef(clip_uri="s3://" + info.path, input_root=root, size=info.size or 0, mtime_ns=mtime))
+        if info.type == pafs.FileType.File:
+            by_dir[posixpath.dirname(info.path)].append(info)
+    folders = {d for d, files in by_dir.items()
+               if (d == path or (d.startswith(path + "/") and not posixpath.basename(d).startswith(".")))
+               and is_frame_folder([f.base_name for f in files], CLIP_EXTENSIONS)}
+    if path in folders and "/" in path:  # --videos names a frame folder: the one clip
+        return [_s3_folder_ref(path, by_dir[path], "s3://" + posixpath.dirname(path))]
+    folders.discard(path)
+
+    def in_folder(d: str, strict: bool) -> bool:  # d lies in (strict: below) a frame folder
+        while d.startswith(path + "/"):
+            if d in folders and not strict:
+                return True
+            d, strict = posixpath.dirname(d), False
+        return False
+
+    refs = [_s3_folder_ref(d, by_dir[d], root) for d in sorted(folders) if not in_folder(d, strict=True)]
+    for d, files in by_dir.items():
+        if in_folder(d, strict=False):
+            continue
+        for info in files:
+            if _is_clip(info.base_name):
+                mtime = int(info.mtime.timestamp() * 1e9) if info.mtime else 0
+                refs.append(ClipRef(clip_uri="s3://" + info.path, input_root=root, size=info.size or 0, mtime_ns=mtime))
     return sorted(refs, key=lambda r: r.clip_uri)
+
+
+def _s3_folder_ref(path: str, files: list[pafs.FileInfo], root: str) -> ClipRef:
+    scan = scan_s3_files(files)
+    return ClipRef(clip_uri=folder_uri("s3://" + path), input_root=root, size=scan.size, mtime_ns=scan.mtime_ns,
+                   listing_issue=scan.unsafe)

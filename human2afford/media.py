@@ -1,7 +1,8 @@
-"""Streaming video and depth access, and the image codecs of records.
+"""Streaming video, frame-folder and depth access, and the image codecs of records.
 
 Nothing here holds a whole video in memory: frames are decoded one at a time and only the requested
-ones are kept; sidecar depth ``.npz`` archives are read frame by frame from the compressed stream.
+ones are kept (a frame folder's are read file by file, only the requested files); sidecar depth
+``.npz`` archives are read frame by frame from the compressed stream.
 """
 from __future__ import annotations
 
@@ -137,6 +138,121 @@ def iter_frames(source: str | BinaryIO, indices: Iterable[int]) -> Iterator[tupl
 
 def read_frames(source: str | BinaryIO, indices: Iterable[int]) -> dict[int, np.ndarray]:
     return dict(iter_frames(source, indices))
+
+
+# ---- frame folders: numbered JPEG/PNG files, one per frame (human2afford/frame_folders.py) ----
+
+# a frame is read whole before it is decoded: files and images beyond these are refused unread or
+# undecoded (a PNG of a few KB can declare 100k x 100k pixels and ask the decoder for 30 GB)
+MAX_FRAME_BYTES = 256 * 2**20
+MAX_FRAME_PIXELS = 64 * 2**20
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+# JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic): not DHT/JPG/DAC
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+# as PyAV's frames: the pixels as stored (no EXIF rotation), 8-bit, colour (grey and 16-bit PNGs converted)
+_FRAME_DECODE = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
+
+
+def image_header(data: bytes) -> tuple[str, int, int] | None:
+    """("png" | "jpeg", width, height) from a PNG's IHDR or a JPEG's start-of-frame segment,
+    without decoding; None when ``data`` starts as neither."""
+    if data[:8] == _PNG_MAGIC and data[12:16] == b"IHDR" and len(data) >= 24:
+        return "png", int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # segments without a length
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        if marker in _JPEG_SOF:
+            if i + 9 > len(data):
+                return None
+            return "jpeg", int.from_bytes(data[i + 7:i + 9], "big"), int.from_bytes(data[i + 5:i + 7], "big")
+        if marker == 0xDA or length < 2:  # scan data before any frame header: not a JPEG we can use
+            return None
+        i += 2 + length
+    return None
+
+
+def _read_frame_file(open_input, uri: str) -> bytes:
+    with open_input(uri) as f:
+        data = f.read(MAX_FRAME_BYTES + 1)
+    return bytes(data)
+
+
+def _frame_name(uri: str, index: int) -> str:
+    return f"{uri.rstrip('/').rsplit('/', 1)[-1]} (frame {index})"
+
+
+def decode_frame_file(data: bytes, what: str, size: tuple[int, int] | None = None) -> np.ndarray:
+    """A frame file's bytes -> (H, W, 3) uint8 RGB. ``size``: the (width, height) it must have.
+    Raises :class:`MediaError` naming ``what`` for an empty, oversized, foreign, truncated or
+    corrupt file, or one of another size."""
+    if not data:
+        raise MediaError(f"{what} is empty (0 bytes)")
+    if len(data) > MAX_FRAME_BYTES:
+        raise MediaError(f"{what} is larger than {MAX_FRAME_BYTES // 2**20} MiB; refused")
+    header = image_header(data)
+    if header is None:
+        raise MediaError(f"{what} is not a JPEG or PNG image")
+    fmt, w, h = header
+    if w <= 0 or h <= 0:
+        raise MediaError(f"{what}: {fmt.upper()} header gives a size of {w}x{h}")
+    if w * h > MAX_FRAME_PIXELS:
+        raise MediaError(f"{what} is {w}x{h}; frames over {MAX_FRAME_PIXELS // 2**20} megapixels are refused")
+    if size is not None and (w, h) != tuple(size):
+        raise MediaError(f"frames differ in size: {what} is {w}x{h}, frame 0 is {size[0]}x{size[1]}")
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), _FRAME_DECODE)
+    if bgr is None:
+        raise MediaError(f"{what} does not decode ({fmt.upper()} truncated or corrupt)")
+    if bgr.shape[:2] != (h, w):
+        raise MediaError(f"{what} decodes to {bgr.shape[1]}x{bgr.shape[0]}, its header says {w}x{h}")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _frame(open_input, uri: str, index: int, size: tuple[int, int] | None) -> np.ndarray:
+    what = _frame_name(uri, index)
+    try:
+        data = _read_frame_file(open_input, uri)
+    except OSError as e:
+        raise MediaError(f"{what} cannot be read ({type(e).__name__}: {_short(e, 80)})") from None
+    return decode_frame_file(data, what, size)
+
+
+def probe_frame_files(open_input, uris: list[str], fps: float, keep=None, keep_max_bytes: int = 0) -> VideoInfo:
+    """Decode every frame file once, in order, one at a time: as :func:`probe_video` for a frame
+    folder (``uris``: its frame files in frame order; ``open_input(uri)``: a binary file). Every
+    frame must decode and be the size of the first. ``keep(index, to_rgb, nbytes)`` is given each
+    frame when the whole folder fits in ``keep_max_bytes`` as RGB. Raises :class:`MediaError`."""
+    if not uris:
+        raise MediaError("no frame files")
+    first = _frame(open_input, uris[0], 0, None)
+    height, width = first.shape[:2]
+    if not 0 < len(uris) * first.nbytes <= keep_max_bytes:
+        keep = None
+    for index, uri in enumerate(uris):
+        rgb = first if index == 0 else _frame(open_input, uri, index, (width, height))
+        if keep is not None:
+            keep(index, lambda rgb=rgb: rgb, rgb.nbytes)
+    return VideoInfo(len(uris), width, height, float(fps))
+
+
+def iter_frame_files(open_input, uris: list[str], indices: Iterable[int],
+                     size: tuple[int, int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """Yield ``(index, rgb)`` for the requested frames of a frame folder in increasing order,
+    reading only their files, one at a time. ``size``: (width, height) every frame must have."""
+    for index in sorted(set(int(i) for i in indices)):
+        if not 0 <= index < len(uris):
+            raise MediaError(f"frame {index} is past the folder's {len(uris)} frames")
+        yield index, _frame(open_input, uris[index], index, size)
 
 
 # ---- sidecar depth: .npz with array `depth` [T, H, W], float32 metres or uint16 millimetres ----

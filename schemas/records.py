@@ -81,9 +81,10 @@ class ClipRecord(Record):
     # who produced ``hands``: "sidecar" (given joints) or the hand estimator that keyframes ran
     hands_source: str = "sidecar"
     # which reader gives the frames (human2afford/frames.py): "video" (depth from the sidecar's
-    # .npz) or "mcap" (colour and depth topics of a recording; depth_uri is then the recording)
+    # .npz), "mcap" (colour and depth topics of a recording; depth_uri is then the recording) or
+    # "frames" (a folder of numbered images, listed in order in ``recording_uris``)
     container: str = "video"
-    recording_uris: list[str] = Field(default_factory=list)  # mcap: its files in order (a split bag has several)
+    recording_uris: list[str] = Field(default_factory=list)  # mcap: its files in order (a split bag has several); frames: the images in order
     color_topic: str | None = None
     depth_topic: str | None = None
     depth_sync_s: float | None = None  # mcap: a depth message this near a colour frame in log time is its depth
@@ -100,6 +101,13 @@ class KeyframeRecord(ClipRecord):
     rgb_p: bytes
     rgb_c: bytes
     keyframe_source: str
+    # Evidence for the sample's ``confidence``, each in [0, 1] (1: unambiguous): how surely the
+    # event's hand was seen (detector scores, frames it was really found in between I_p and I_c),
+    # how clearly the object went with the hand after contact, how still the camera stayed
+    # between I_p and I_c. Given hands and sensor depth leave the defaults where nothing is in doubt.
+    hand_evidence: Float32 = Field(1.0, ge=0, le=1)
+    grasp_evidence: Float32 = Field(1.0, ge=0, le=1)
+    camera_evidence: Float32 = Field(1.0, ge=0, le=1)
     # who described the clip (instruction, action, object_category): "sidecar", "vlm" (the keyframes
     # verifier's description), "sidecar+vlm" (the VLM filled what the sidecar left empty), "none"
     instruction_source: str = "none"
@@ -124,6 +132,8 @@ class MaskRecord(DepthRecord):
 
     mask_p: bytes
     mask_source: str
+    # in [0, 1]: how well the mask stands apart from what surrounds it (1: cut at depth or by a model)
+    mask_evidence: Float32 = Field(1.0, ge=0, le=1)
 
 
 class HandRecord(MaskRecord):
@@ -207,6 +217,8 @@ class TrainingSample(Record):
     grasp_centre_cam: F32List
     gmm_components: Int32
     contact_support: Int32
+    # in [0, 1]: how sure the pipeline is of this sample (stages/dataset.py ``confidence``)
+    confidence: Float32 = Field(ge=0, le=1)
 
     @model_validator(mode="before")
     @classmethod

@@ -70,4 +70,7 @@ class Sidecar(BaseModel):
     action: str | None = None
     object: str | None = None
     depth: str | None = None
+    # frames per second of a folder of numbered frames (else ingest.frames_fps); a video's or a
+    # recording's own timing wins over it
+    fps: float | None = Field(None, gt=0, le=10_000)  # NaN and inf fail the bounds
     hands: list[SidecarHand] = Field(default_factory=list)

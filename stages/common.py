@@ -71,6 +71,19 @@ def palm_px(hand: Hand) -> float:
     return max(float(np.linalg.norm(hand.joints_uv[0] - hand.joints_uv[9])), 1.0)
 
 
+FINGER_RADIUS_M = 0.008  # the fingertip radius the stages' configs assume by default (``finger_radius_m``)
+ARM_TO_BORDER_FRAC = 6.0  # a forearm this many palm lengths long reaches the image border, as arms do
+
+
+def tips_hull(tips_uv: np.ndarray, shape: tuple[int, int], widen_px: float) -> np.ndarray:
+    """(H, W) bool: the region the thumb/index/middle tips close on, the convex hull of their
+    pixels ``tips_uv`` (T, 2), ``widen_px`` (at least 2) pixels wider."""
+    area = np.zeros(shape, np.uint8)
+    cv2.fillConvexPoly(area, cv2.convexHull(np.rint(tips_uv).astype(np.int32)), 1)
+    r = max(2, int(round(widen_px)))
+    return cv2.dilate(area, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
+
+
 def arm_and_hand(hand: Hand | None, shape: tuple[int, int], fx: float, finger_radius_m: float, margin_px: int,
                  arm_length_frac: float) -> np.ndarray:
     """(H, W) bool: the hand drawn from its joints plus its forearm, a capsule from the wrist away

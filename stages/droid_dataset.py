@@ -12,7 +12,7 @@ from human2afford.config import DroidDatasetConfig
 from schemas import TrainingSample
 from schemas.droid import DroidMaskRecord
 from stages.base import Backend, Registry, Stage
-from stages.dataset import sample_id, sample_rgb
+from stages.dataset import build_sample
 
 REGISTRY = Registry("droid_dataset")
 
@@ -22,19 +22,11 @@ class DroidSampleWriter(Backend):
     config: DroidDatasetConfig
 
     def process(self, r: DroidMaskRecord) -> list[TrainingSample]:
-        rgb = sample_rgb(r.rgb_p, self.config)
-        return [TrainingSample(
-            sample_id=sample_id(r, self.context.chain_key),
-            source=r.source, clip_uri=r.clip_uri, pre_contact_frame=r.pre_contact_frame,
-            contact_frame=r.contact_frame, instruction=r.instruction, action=r.action,
-            object_category=r.object_category, width=r.width, height=r.height, rgb=rgb, depth=r.depth_p,
-            mask=r.mask_p, fx=r.fx, fy=r.fy, cx=r.cx, cy=r.cy, contact_uv=r.contact_uv, contact_xyz=r.contact_xyz,
-            contact_quat_wxyz=r.quat_wxyz, finger_pair="thumb-index", hand_side="right",
-            depth_source=r.depth_source, mask_source=r.mask_source, hand_source="droid-kinematics",
-            track_source="none", keyframe_source=r.keyframe_source, intrinsics_source=r.intrinsics_source,
-            contact_xyz_source="kinematics",
-            instruction_source="droid" if r.instruction else "none", clip_id=r.clip_id, event_index=r.event_index,
-            grasp_centre_cam=r.contact_xyz, gmm_components=0, contact_support=0)]
+        return [build_sample(
+            r, self.context.chain_key, self.config, finger_pair="thumb-index", hand_side="right",
+            hand_source="droid-kinematics", track_source="none", contact_xyz_source="kinematics",
+            instruction_source="droid" if r.instruction else "none", grasp_centre_cam=r.contact_xyz,
+            gmm_components=0, contact_support=0)]
 
 
 class DroidDatasetStage(Stage):

@@ -4,7 +4,7 @@ camera of I_p). The gripper, drawn at its I_p pose, is always left out.
 
 ``depth-plane`` (stereo depth): the support plane by RANSAC, what stands above it, cut at depth
 jumps, the connected region both fingertips reach, the same steps as the human path's
-``depth-grabcut`` (stages/mask.py, whose functions are reused here with the fingertips as the tips).
+``depth-grabcut`` (stages/mask/, whose region functions are reused here with the fingertips as the tips).
 ``colour-seed`` (no depth): GrabCut on colour in a window around the projected grasp point, seeded
 with a disc around it and the segment between the fingertips; the region that holds the grasp
 point.

@@ -1,4 +1,5 @@
-"""Ingest: validate a listed file as a clip (decodable video, sane sidecar, confined depth path).
+"""Ingest: validate a listed file as a clip (decodable video, recording or frame folder, sane
+sidecar, confined depth path).
 
 Everything that can be wrong with an input file is found here and becomes a reject row, so later
 stages see only clips they can read.
@@ -13,9 +14,10 @@ import re
 from pydantic import ValidationError
 
 from human2afford.config import IngestConfig, digest
+from human2afford.frame_folders import clip_dir, is_folder_uri, scan_folder
 from human2afford.geometry import intrinsics_from_fov
 from human2afford.mcap_io import describe
-from human2afford.media import MediaError, depth_info, probe_video
+from human2afford.media import MediaError, depth_info, probe_frame_files, probe_video
 from human2afford.storage import confined_join
 from schemas import ClipRecord, ClipRef, HandAnnotation
 from schemas.sidecar import Sidecar
@@ -29,8 +31,11 @@ REGISTRY = Registry("ingest")
 
 
 def clip_id_for(ref: ClipRef) -> str:
-    """Deterministic: the clip's path relative to the input root and its size."""
+    """Deterministic: the clip's path relative to the input root and its size (a frame folder's
+    path keeps its trailing ``/``; its size is its frames')."""
     rel = posixpath.relpath(ref.clip_uri, ref.input_root) if ref.clip_uri.startswith(ref.input_root) else ref.clip_uri
+    if is_folder_uri(ref.clip_uri) and not rel.endswith("/"):
+        rel += "/"
     return digest({"rel": rel, "size": ref.size})
 
 
@@ -44,7 +49,11 @@ class SidecarIngest(Backend):
     """What every clip kind shares: the optional JSON sidecar beside it and its hands."""
 
     def _sidecar(self, ref: ClipRef) -> Sidecar:
-        uri = posixpath.splitext(ref.clip_uri)[0] + ".json"
+        """``NAME.json`` beside ``NAME.mp4`` (``NAME.mcap``), or beside the frame folder ``NAME/``."""
+        if is_folder_uri(ref.clip_uri):
+            uri = ref.clip_uri.rstrip("/") + ".json"
+        else:
+            uri = posixpath.splitext(ref.clip_uri)[0] + ".json"
         return self._read_sidecar(uri) if self.context.storage.exists(uri) else Sidecar()
 
     def _read_sidecar(self, uri: str) -> Sidecar:
@@ -64,11 +73,11 @@ class SidecarIngest(Backend):
             raise Reject(f"sidecar {name}: {_validation_reason(e)}") from None
 
     @staticmethod
-    def _hands(sidecar: Sidecar, num_frames: int) -> list[HandAnnotation]:
+    def _hands(sidecar: Sidecar, num_frames: int, what: str = "video") -> list[HandAnnotation]:
         hands = []
         for h in sidecar.hands:
             if h.frame >= num_frames:
-                raise Reject(f"sidecar hands: frame {h.frame} is past the video's {num_frames} frames")
+                raise Reject(f"sidecar hands: frame {h.frame} is past the {what}'s {num_frames} frames")
             hands.append(HandAnnotation(
                 frame=h.frame, side=h.side,
                 joints_cam=[x for row in h.joints_cam for x in row],
@@ -86,6 +95,30 @@ class SidecarIngest(Backend):
         if carried is not None:
             return carried, "container"
         return intrinsics_from_fov(width, height, self.config.default_hfov_deg), "default-fov"
+
+    def _depth_uri(self, ref: ClipRef, sidecar: Sidecar, info, what: str = "video") -> str:
+        """The sidecar's ``depth`` .npz (relative to the sidecar), confined to the input root and
+        matching the clip's frames (``info``: a :class:`~human2afford.media.VideoInfo`)."""
+        uri = confined_join(ref.input_root, clip_dir(ref.clip_uri), sidecar.depth)
+        if uri is None:
+            raise Reject("sidecar depth path leaves the input root; refused (never read)")
+        storage, name = self.context.storage, posixpath.basename(uri.rstrip("/")) or sidecar.depth
+        if not storage.exists(uri):
+            raise Reject(f"sidecar depth file {name} not found")
+        if not storage.is_file(uri):  # "." or "sub/..": a folder (found by fuzzing, tests/.../test_fuzz.py)
+            raise Reject(f"sidecar depth {sidecar.depth!r} is a folder, not an .npz file")
+        try:
+            with storage.open_input(uri) as f:
+                d = depth_info(f)
+        except MediaError as e:
+            raise Reject(f"sidecar depth: {e}") from None
+        except OSError as e:  # unreadable since the listing (permissions, gone)
+            raise Reject(f"sidecar depth {name} unreadable: {type(e).__name__}") from None
+        if d.num_frames != info.num_frames:
+            raise Reject(f"sidecar depth has {d.num_frames} frames but the {what} has {info.num_frames}")
+        if (d.width, d.height) != (info.width, info.height):
+            raise Reject(f"sidecar depth is {d.width}x{d.height} but the {what} is {info.width}x{info.height}")
+        return uri
 
     def _frame_count_ok(self, num_frames: int, what: str) -> None:
         if num_frames < self.config.min_frames:
@@ -125,28 +158,6 @@ class VideoIngest(SidecarIngest):
             intrinsics_source=k_source, instruction=sidecar.instruction or _default_instruction(sidecar),
             action=sidecar.action, object_category=sidecar.object, depth_uri=depth_uri, hands=hands,
         )]
-
-    def _depth_uri(self, ref: ClipRef, sidecar: Sidecar, info) -> str:
-        uri = confined_join(ref.input_root, posixpath.dirname(ref.clip_uri), sidecar.depth)
-        if uri is None:
-            raise Reject("sidecar depth path leaves the input root; refused (never read)")
-        storage, name = self.context.storage, posixpath.basename(uri.rstrip("/")) or sidecar.depth
-        if not storage.exists(uri):
-            raise Reject(f"sidecar depth file {name} not found")
-        if not storage.is_file(uri):  # "." or "sub/..": a folder (found by fuzzing, tests/.../test_fuzz.py)
-            raise Reject(f"sidecar depth {sidecar.depth!r} is a folder, not an .npz file")
-        try:
-            with storage.open_input(uri) as f:
-                d = depth_info(f)
-        except MediaError as e:
-            raise Reject(f"sidecar depth: {e}") from None
-        except OSError as e:  # unreadable since the listing (permissions, gone)
-            raise Reject(f"sidecar depth {name} unreadable: {type(e).__name__}") from None
-        if d.num_frames != info.num_frames:
-            raise Reject(f"sidecar depth has {d.num_frames} frames but the video has {info.num_frames}")
-        if (d.width, d.height) != (info.width, info.height):
-            raise Reject(f"sidecar depth is {d.width}x{d.height} but the video is {info.width}x{info.height}")
-        return uri
 
 
 @REGISTRY.register("mcap")
@@ -221,6 +232,50 @@ class McapIngest(SidecarIngest):
         except (yaml.YAMLError, UnicodeDecodeError, KeyError, TypeError):
             return []
         return [str(p) for p in paths] if isinstance(paths, list) else []
+
+
+@REGISTRY.register("frames")
+class FramesIngest(SidecarIngest):
+    """A folder of numbered JPEG/PNG frames (``NAME/frame_0000000001.jpg ...``, as EPIC-KITCHENS
+    ships them; the rule in human2afford/frame_folders.py) with an optional sidecar ``NAME.json``
+    beside it: frames in the order of the number in their names, fps from the sidecar's ``fps``
+    else ``frames_fps``, intrinsics from the sidecar else the configured field of view. Every frame
+    is decoded once here (one at a time), so a corrupt frame or one of another size is a reject
+    now, not later; ``recording_uris`` lists the frame files for the stages that read them."""
+
+    def unsupported(self, record: ClipRef) -> str | None:
+        return None if is_folder_uri(record.clip_uri) else "not a frame folder"
+
+    def process(self, ref: ClipRef) -> list[ClipRecord]:
+        if ref.listing_issue:
+            raise Reject(ref.listing_issue)
+        storage = self.context.storage
+        try:
+            scan = scan_folder(storage, ref.clip_uri, ref.input_root)
+        except OSError as e:  # an S3 listing that failed
+            raise Reject(f"frame folder cannot be listed ({type(e).__name__})") from None
+        if scan.issue:
+            raise Reject(scan.issue)
+        uris = [f.uri for f in scan.files]
+        self._frame_count_ok(len(uris), "frame folder")
+        sidecar = self._sidecar(ref)  # before decoding: a bad sidecar is found without it
+        fps = sidecar.fps or self.config.frames_fps
+        try:
+            info = probe_frame_files(storage.open_input, uris, fps,
+                                     lambda i, to_rgb, n: FRAME_CACHE.put_lazy("rgb", ref.clip_uri, i, to_rgb, n),
+                                     int(self.config.keep_frames_mb * 2 ** 20))
+        except MediaError as e:
+            raise Reject(f"unreadable frame folder: {e}") from None
+        depth_uri = self._depth_uri(ref, sidecar, info, "frame folder") if sidecar.depth else None
+        hands = self._hands(sidecar, info.num_frames, "frame folder")
+        (fx, fy, cx, cy), k_source = self._intrinsics(sidecar, None, info.width, info.height)
+        return [ClipRecord(
+            clip_id=clip_id_for(ref), clip_uri=ref.clip_uri, num_frames=info.num_frames,
+            width=info.width, height=info.height, fps=info.fps, fx=fx, fy=fy, cx=cx, cy=cy,
+            intrinsics_source=k_source, instruction=sidecar.instruction or _default_instruction(sidecar),
+            action=sidecar.action, object_category=sidecar.object, depth_uri=depth_uri, hands=hands,
+            container="frames", recording_uris=uris,
+        )]
 
 
 # 35 mm-equivalent focal length tags (Apple QuickTime, EXIF-style names some muxers copy)

@@ -16,7 +16,8 @@ from human2afford.geometry import Box, median
 from human2afford.media import decode_depth, decode_mask
 from schemas import PoseRecord, TrackRecord
 from stages.base import Backend, Registry, Reject, Stage
-from stages.common import hand_silhouette_box, hands_by_frame, intrinsics, iter_depth_frames, iter_rgb_frames
+from stages.common import (hand_silhouette_box, hands_by_frame, intrinsics, iter_depth_frames, iter_rgb_frames, palm_px,
+                           tips_hull)
 
 REGISTRY = Registry("track")
 
@@ -44,11 +45,7 @@ def sample_with_the_grasp(gray: np.ndarray, mask: np.ndarray, hand_c, n: int, se
     rng = np.random.default_rng(seed)
     if hand_c is None:
         return sample_object_points(gray, mask, n, rng)
-    window = np.zeros(mask.shape, np.uint8)
-    palm = max(float(np.linalg.norm(hand_c.joints_uv[0] - hand_c.joints_uv[9])), 1.0)
-    cv2.fillConvexPoly(window, cv2.convexHull(np.rint(hand_c.joints_uv[[4, 8, 12]]).astype(np.int32)), 1)
-    r = max(2, int(round(0.2 * palm)))
-    near = mask & cv2.dilate(window, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
+    near = mask & tips_hull(hand_c.joints_uv[[4, 8, 12]], mask.shape, 0.2 * palm_px(hand_c))
     if near.sum() < 4 or near.sum() >= 0.2 * mask.sum():
         return sample_object_points(gray, mask, n, rng)
     return np.vstack([sample_object_points(gray, mask, n - n // 2, rng),

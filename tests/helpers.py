@@ -118,3 +118,32 @@ def upload_tree(local, s3_uri: str, endpoint: str) -> None:
     for p in sorted(Path(local).rglob("*")):
         if p.is_file():
             storage.write_bytes(f"{s3_uri.rstrip('/')}/{p.relative_to(local).as_posix()}", p.read_bytes())
+
+
+def frame_images(frames: int = 6, size: tuple[int, int] = (64, 48), seed: int = 2) -> list[np.ndarray]:
+    """Distinct smooth colour frames (H, W, 3) uint8 RGB (smooth: JPEG keeps them close)."""
+    w, h = size
+    yy, xx = np.mgrid[0:h, 0:w]
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(frames):
+        a, b, c = rng.uniform(0.05, 0.2, 3)
+        img = np.stack([128 + 100 * np.sin(a * xx + i), 128 + 100 * np.cos(b * yy + i), 128 + 100 * np.sin(c * (xx + yy))], -1)
+        out.append(np.clip(img, 0, 255).astype(np.uint8))
+    return out
+
+
+def write_frames(folder: Path, images, ext: str = ".png", name: str = "frame_{:010d}", start: int = 1,
+                 quality: int = 95) -> list[Path]:
+    """A frame folder as EPIC-KITCHENS ships one: ``folder/frame_0000000001.png ...`` written by
+    OpenCV from RGB ``images``, numbered from ``start``; returns the paths in frame order."""
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, rgb in enumerate(images):
+        path = folder / (name.format(start + i) + ext)
+        params = [cv2.IMWRITE_JPEG_QUALITY, quality] if ext.lower() in (".jpg", ".jpeg") else []
+        assert cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR), params)
+        paths.append(path)
+    return paths

@@ -37,7 +37,7 @@ BUILDERS = {"depth-anything": _depth_anything, "grounded-sam2": _grounded_sam2}
 
 
 def _items(spec: dict, cfg, n: int, size: tuple[int, int]) -> list:
-    from stages.mask_models import GroundingItem
+    from stages.mask.models import GroundingItem
     from stages.depth_models import IMAGENET_MEAN, IMAGENET_STD, model_input
 
     rng = np.random.default_rng(0)

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from tests.helpers import dataset_rows, h2a_run, hand_rows, write_depth, write_sidecar, write_video
+from tests.helpers import (dataset_rows, frame_images, h2a_run, hand_rows, write_depth, write_frames, write_sidecar,
+                           write_video)
 
 INTR = {"fx": 60.0, "fy": 60.0, "cx": 32.0, "cy": 24.0}
 # columns that depend on where the clip lies, not on what it holds
@@ -82,6 +83,48 @@ def _hostile_folder(root: Path, outside: Path) -> dict[str, str]:
     long_name = "l" * 200 + ".mp4"
     (root / long_name).write_bytes(b"")
     expect[long_name] = "empty file"
+    expect.update(_hostile_frame_folders(root, fifo))
+    return expect
+
+
+def _hostile_frame_folders(root: Path, fifo: Path) -> dict[str, str]:
+    """Folders of numbered frames that are each one bad clip."""
+    import cv2
+    import numpy as np
+
+    expect = {}
+    frames = write_frames(root / "ff_corrupt", frame_images(6))
+    frames[3].write_bytes(frames[3].read_bytes()[:150])  # truncated in the middle of the clip
+    expect["ff_corrupt"] = "frame_0000000004.png (frame 3) does not decode"
+    frames = write_frames(root / "ff_sizes", frame_images(4), ext=".jpg")
+    cv2.imwrite(str(frames[1]), np.zeros((24, 32, 3), np.uint8))
+    expect["ff_sizes"] = "frames differ in size"
+    for p in write_frames(root / "ff_not_images", frame_images(3), ext=".jpg"):  # numbered, named .jpg, text inside
+        p.write_text("not an image\n")
+    expect["ff_not_images"] = "not a JPEG or PNG image"
+    for p in write_frames(root / "ff_empty", frame_images(3)):
+        p.write_bytes(b"")
+    expect["ff_empty"] = "is empty (0 bytes)"
+    frames = write_frames(root / "ff_gap", frame_images(4))
+    frames[2].unlink()
+    expect["ff_gap"] = "frame numbering has a gap"
+    write_frames(root / "ff_cover", frame_images(3))
+    (root / "ff_cover" / "cover.png").write_bytes(b"")
+    expect["ff_cover"] = "has no frame number"
+    write_frames(root / "ff_hands", frame_images(3))
+    write_sidecar(root / "ff_hands.json", hands=[hand_rows(3)])
+    expect["ff_hands"] = "past the frame folder's 3 frames"
+    # a frame linked to the FIFO outside the root, and a FIFO among the frames: never opened
+    write_frames(root / "ff_link_out", frame_images(2))
+    os.symlink(fifo, root / "ff_link_out" / "frame_0000000003.png")
+    expect["ff_link_out"] = "symlink that leaves the input root"
+    write_frames(root / "ff_fifo", frame_images(2))
+    os.mkfifo(root / "ff_fifo" / "frame_0000000003.png")
+    expect["ff_fifo"] = "not a regular file"
+    # numbered files that are not images: not a frame folder, not a clip (not counted)
+    (root / "ff_text_only").mkdir()
+    for i in (1, 2, 3):
+        (root / "ff_text_only" / f"frame_{i:010d}.txt").write_text("x")
     return expect
 
 

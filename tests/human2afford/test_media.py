@@ -101,3 +101,109 @@ def test_a_png_of_a_real_frame_is_smaller_than_the_default_and_lossless(realdata
     stored = encode_rgb(rgb)
     assert ok and len(stored) < 0.95 * len(default)
     assert np.array_equal(decode_rgb(stored), rgb)
+
+
+# ---- frame folders ----
+
+
+def _open(uri):
+    return open(uri, "rb")
+
+
+def test_frame_files_decode_exactly_png_and_within_jpeg_error(tmp_path):
+    from human2afford.frame_folders import scan_local
+    from human2afford.media import iter_frame_files, probe_frame_files
+    from tests.helpers import frame_images, write_frames
+
+    images = frame_images(5)
+    for ext in (".png", ".jpg"):
+        write_frames(tmp_path / ext[1:], images, ext=ext)
+        uris = [f.uri for f in scan_local(str(tmp_path / ext[1:]), str(tmp_path)).files]
+        info = probe_frame_files(_open, uris, 50.0)
+        assert (info.num_frames, info.width, info.height, info.fps) == (5, 64, 48, 50.0)
+        frames = dict(iter_frame_files(_open, uris, [4, 0, 2], (64, 48)))
+        assert sorted(frames) == [0, 2, 4]
+        for i, rgb in frames.items():
+            assert rgb.dtype == np.uint8 and rgb.shape == (48, 64, 3)
+            if ext == ".png":
+                assert np.array_equal(rgb, images[i])
+            else:  # what OpenCV itself reads, and within JPEG's loss of the original
+                assert np.array_equal(rgb, cv2.cvtColor(cv2.imread(uris[i]), cv2.COLOR_BGR2RGB))
+                assert np.abs(rgb.astype(int) - images[i]).mean() < 3
+
+
+def test_frames_are_ordered_by_the_number_in_their_names(tmp_path):
+    from human2afford.frame_folders import frame_number, scan_local
+    from human2afford.media import iter_frame_files
+    from tests.helpers import frame_images, write_frames
+
+    images = frame_images(12)
+    write_frames(tmp_path / "f", images, name="frame_{}", start=0)  # not zero-padded: frame_10 after frame_9
+    scan = scan_local(str(tmp_path / "f"), str(tmp_path))
+    assert scan.issue is None
+    assert [f.name for f in scan.files][8:] == ["frame_8.png", "frame_9.png", "frame_10.png", "frame_11.png"]
+    frames = dict(iter_frame_files(_open, [f.uri for f in scan.files], range(12)))
+    assert all(np.array_equal(frames[i], images[i]) for i in range(12))
+    assert [frame_number(n) for n in ("frame_0000000001.jpg", "00042.png", "P01_01_0000000007.jpg", "x.png")] == \
+        [1, 42, 7, None]
+
+
+def test_frame_files_are_read_only_when_asked_for(tmp_path):
+    from human2afford.media import iter_frame_files
+    from tests.helpers import frame_images, write_frames
+
+    uris = [str(p) for p in write_frames(tmp_path, frame_images(6))]
+    opened = []
+    frames = dict(iter_frame_files(lambda uri: (opened.append(uri), open(uri, "rb"))[1], uris, [3, 1]))
+    assert sorted(frames) == [1, 3] and opened == [uris[1], uris[3]]  # in order, nothing else read
+    with pytest.raises(MediaError, match="frame 6 is past the folder's 6 frames"):
+        list(iter_frame_files(_open, uris, [6]))
+    with pytest.raises(MediaError, match="frames differ in size"):  # changed since ingest
+        list(iter_frame_files(_open, uris, [0], (32, 24)))
+
+
+def test_bad_frame_files_raise_media_errors_naming_the_frame(tmp_path):
+    import struct
+    import zlib
+
+    from human2afford.media import decode_frame_file, image_header, probe_frame_files
+    from tests.helpers import frame_images, write_frames
+
+    uris = [str(p) for p in write_frames(tmp_path / "ok", frame_images(4))]
+    good = open(uris[0], "rb").read()
+    assert image_header(good) == ("png", 64, 48)
+    jpeg = cv2.imencode(".jpg", np.zeros((24, 40, 3), np.uint8))[1].tobytes()
+    assert image_header(jpeg) == ("jpeg", 40, 24)
+    with pytest.raises(MediaError, match=r"f \(frame 3\) is empty"):
+        decode_frame_file(b"", "f (frame 3)")
+    with pytest.raises(MediaError, match="not a JPEG or PNG image"):
+        decode_frame_file(b"just some text, named .jpg", "f")
+    for data in (good[: len(good) // 2], jpeg[: len(jpeg) // 2]):
+        with pytest.raises(MediaError, match="truncated or corrupt"):
+            decode_frame_file(data, "f")
+    # a bomb: a tiny PNG whose header claims 70000 x 70000 pixels is refused before decoding
+    ihdr = struct.pack(">IIBBBBB", 70000, 70000, 8, 2, 0, 0, 0)
+    chunk = lambda kind, body: struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))  # noqa: E731
+    bomb = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 1000)) + chunk(b"IEND", b"")
+    with pytest.raises(MediaError, match="megapixels are refused"):
+        decode_frame_file(bomb, "f")
+    # a folder whose third frame is another size
+    cv2.imwrite(uris[2], np.zeros((24, 32, 3), np.uint8))
+    with pytest.raises(MediaError, match=r"frames differ in size: frame_0000000003.png \(frame 2\) is 32x24, frame 0 is 64x48"):
+        probe_frame_files(_open, uris, 30.0)
+    with pytest.raises(MediaError, match="cannot be read"):
+        probe_frame_files(_open, [uris[0], str(tmp_path / "gone.png")], 30.0)
+
+
+def test_probe_keeps_the_frames_of_a_folder_that_fits(tmp_path):
+    from human2afford.media import probe_frame_files
+    from tests.helpers import frame_images, write_frames
+
+    images = frame_images(4)
+    uris = [str(p) for p in write_frames(tmp_path, images)]
+    kept = {}
+    probe_frame_files(_open, uris, 30.0, lambda i, to_rgb, n: kept.__setitem__(i, (to_rgb(), n)), 4 * 64 * 48 * 3)
+    assert sorted(kept) == [0, 1, 2, 3] and all(np.array_equal(kept[i][0], images[i]) for i in kept)
+    kept.clear()
+    probe_frame_files(_open, uris, 30.0, lambda i, to_rgb, n: kept.__setitem__(i, to_rgb), 4 * 64 * 48 * 3 - 1)
+    assert kept == {}

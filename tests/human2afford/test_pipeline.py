@@ -188,3 +188,63 @@ def test_kitchen_mix_hands_at_the_part_and_over_distractors(tmp_path):
     assert doors_and_lids <= with_samples
     ious = {f"{d['clip']}.mp4": d["mask_iou"] for d in score["details"] if d["samples"]}
     assert all(ious[c] > 0.8 for c in doors_and_lids), ious
+
+def _frame_folder_of(video, folder, ext=".png", quality=95):
+    """The frames of ``video`` as EPIC-KITCHENS ships them: ``folder/frame_0000000001.png ...``."""
+    from human2afford.media import iter_frames, probe_video
+    from tests.helpers import write_frames
+
+    n = probe_video(str(video)).num_frames
+    write_frames(folder, (rgb for _, rgb in iter_frames(str(video), range(n))), ext=ext, quality=quality)
+    return n
+
+
+def test_a_frame_folder_gives_the_same_sample_as_its_video(synth_clips, serial_run, tmp_path):
+    """An annotated synthetic clip as a folder of PNG frames (lossless: the pixels the video
+    decodes to), its sidecar, depth and ground truth beside it: `h2a run` gives the sample the
+    mp4 gave, column for column but for where the clip lies (clip_uri, clip_id, sample_id)."""
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    for p in synth_clips.glob("clip_0000.*"):
+        if p.suffix != ".mp4":
+            shutil.copy(p, clips / p.name)
+    sidecar = json.loads((clips / "clip_0000.json").read_text())
+    (clips / "clip_0000.json").write_text(json.dumps({**sidecar, "fps": 30.0}))  # the synth's rate
+    n = _frame_folder_of(synth_clips / "clip_0000.mp4", clips / "clip_0000")
+    out = tmp_path / "out"
+    report = run_pipeline(load_config(None, [], executor="serial"), str(clips), str(out))
+    assert report["clips_total"] == 1 and report["rejected"] == [], report["rejected"]
+    rows = _dataset(out)
+    assert rows and all(r["clip_uri"] == f"{clips}/clip_0000/" for r in rows)
+    from_video = [r for r in _dataset(serial_run[0]) if r["clip_uri"].endswith("/clip_0000.mp4")]
+    place = ("clip_uri", "clip_id", "sample_id")
+    strip = lambda rs: sorted(({k: v for k, v in r.items() if k not in place} for r in rs),  # noqa: E731
+                              key=lambda r: r["event_index"])
+    assert strip(rows) == strip(from_video)
+    import pyarrow.parquet as pq
+
+    ingested = [row for p in (out / "stages" / "ingest").glob("*.parquet") for row in pq.read_table(p).to_pylist()]
+    assert [(c["container"], c["num_frames"], c["fps"]) for c in ingested] == [("frames", n, 30.0)]
+    score = score_dataset(load_dataset_rows(out), clips)  # NAME.gt.json beside the folder NAME/
+    assert score["clips_with_samples"] == 1, format_score(score)
+
+
+def test_a_jpeg_frame_folder_gives_about_the_same_sample(synth_clips, serial_run, tmp_path):
+    """The same clip as JPEG frames (quality 95, as EPIC-KITCHENS' are JPEGs) with fps from
+    ``ingest.frames_fps``: the same contact and pre-contact frames, the contact point a few pixels
+    from the mp4's at most (JPEG moves the tracked points a little; 2.4 px here, a sixth of the
+    scorer's 15 px success radius)."""
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    for p in synth_clips.glob("clip_0000.*"):
+        if p.suffix != ".mp4":
+            shutil.copy(p, clips / p.name)
+    _frame_folder_of(synth_clips / "clip_0000.mp4", clips / "clip_0000", ext=".jpg")
+    out = tmp_path / "out"
+    run_pipeline(load_config(None, ["ingest.frames_fps=30"], executor="serial"), str(clips), str(out))
+    from_video = [r for r in _dataset(serial_run[0]) if r["clip_uri"].endswith("/clip_0000.mp4")]
+    rows = _dataset(out)
+    key = lambda r: (r["pre_contact_frame"], r["contact_frame"])  # noqa: E731
+    assert sorted(map(key, rows)) == sorted(map(key, from_video))
+    for a, b in zip(sorted(rows, key=key), sorted(from_video, key=key)):
+        assert max(abs(x - y) for x, y in zip(a["contact_uv"], b["contact_uv"])) < 5.0

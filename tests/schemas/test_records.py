@@ -17,7 +17,8 @@ def _sample(**over):
         hand_side="right", depth_source="sidecar", mask_source="depth-grabcut", hand_source="sidecar",
         track_source="lk", keyframe_source="sidecar", intrinsics_source="sidecar", contact_xyz_source="depth",
         clip_id="c", event_index=0,
-        grasp_centre_cam=[0.0, 0.0, 0.5], gmm_components=1, contact_support=10)
+        grasp_centre_cam=[0.0, 0.0, 0.5], gmm_components=1, contact_support=10,
+        confidence=0.75)
     base.update(over)
     return TrainingSample(**base)
 
@@ -33,6 +34,7 @@ def test_training_sample_schema_has_the_conventions_columns_and_types():
         "contact_xyz": pa.list_(pa.float32(), 3), "contact_quat_wxyz": pa.list_(pa.float32(), 4),
         "finger_pair": pa.string(), "hand_side": pa.string(), "depth_source": pa.string(),
         "mask_source": pa.string(), "hand_source": pa.string(), "track_source": pa.string(),
+        "intrinsics_source": pa.string(), "contact_xyz_source": pa.string(), "confidence": pa.float32(),
     }
     for name, typ in expect.items():
         assert schema.field(name).type == typ, name
@@ -57,6 +59,8 @@ def test_round_trip_through_arrow_keeps_values():
     dict(finger_pair="thumb-ring"),
     dict(hand_side="both"),
     dict(unknown_column=1),
+    dict(confidence=1.5),                                # outside [0, 1]
+    dict(confidence=-0.1),
 ])
 def test_invalid_samples_are_refused(bad):
     with pytest.raises(ValidationError):

@@ -109,3 +109,21 @@ def test_a_record_that_breaks_the_sample_schema_is_rejected_alone(chain, field, 
 
 def test_unknown_backend(chain):
     assert_unknown_backend_lists_known(DatasetStage, chain.context)
+
+
+def test_confidence_is_the_product_of_the_stages_evidence_and_a_weak_link_lowers_it():
+    from types import SimpleNamespace
+
+    from stages.dataset import confidence
+
+    clear = SimpleNamespace(hand_evidence=1.0, grasp_evidence=1.0, camera_evidence=1.0, mask_evidence=1.0,
+                            track_occluded=[False] * 10, gmm_components=2, contact_support=20)
+    assert confidence(clear) == 1.0
+    weak_grasp = SimpleNamespace(**{**vars(clear), "grasp_evidence": 0.4})
+    assert confidence(weak_grasp) == pytest.approx(0.4)
+    half_hidden = SimpleNamespace(**{**vars(clear), "track_occluded": [True] * 5 + [False] * 5})
+    assert confidence(half_hidden) == pytest.approx(0.75)
+    thin_support = SimpleNamespace(**{**vars(clear), "contact_support": 2})
+    assert confidence(thin_support) == pytest.approx(2 / 8)
+    converted = SimpleNamespace(gmm_components=0, contact_support=0)  # a converter's record: no evidence fields
+    assert confidence(converted) == 1.0

@@ -230,3 +230,117 @@ def test_a_split_bag_is_one_recording(tmp_path):
     assert i == 4 and np.array_equal(frame, rgb[4])
     (_, depth), = source.depth(lambda uri: open(uri, "rb"), clip, [5])
     assert np.allclose(depth[5, 5], 0.55)
+
+
+# ---- frame folders ----
+
+
+def test_a_frame_folder_with_sidecar_is_ingested(tmp_path):
+    """``NAME/`` of numbered frames with ``NAME.json`` beside it: fps, intrinsics, hands and depth
+    from the sidecar; the frames are those written."""
+    from human2afford.frames import frame_source
+    from tests.helpers import frame_images, write_frames
+
+    images = frame_images(6)
+    write_frames(tmp_path / "P01_01", images, ext=".png")
+    write_depth(tmp_path / "P01_01.depth.npz", 6, (64, 48))
+    write_sidecar(tmp_path / "P01_01.json", fps=50.0, intrinsics=INTR, action="open", object="drawer",
+                  depth="P01_01.depth.npz", hands=[hand_rows(5)])
+    outputs, rejects = _ingest(tmp_path)
+    assert rejects == {}
+    (clip,) = outputs
+    assert clip.clip_uri == str(tmp_path / "P01_01") + "/" and clip.container == "frames"
+    assert (clip.num_frames, clip.width, clip.height, clip.fps) == (6, 64, 48, 50.0)
+    assert (clip.fx, clip.fy, clip.cx, clip.cy, clip.intrinsics_source) == (60.0, 60.0, 31.5, 23.5, "sidecar")
+    assert clip.instruction == "open the drawer" and clip.hands[0].frame == 5
+    assert clip.depth_uri == str(tmp_path / "P01_01.depth.npz")
+    assert clip.recording_uris == [str(tmp_path / "P01_01" / f"frame_{i:010d}.png") for i in range(1, 7)]
+    frames = dict(frame_source(clip.container).rgb(lambda uri: open(uri, "rb"), clip, [0, 5]))
+    assert np.array_equal(frames[0], images[0]) and np.array_equal(frames[5], images[5])
+
+
+def test_frame_folder_fps_comes_from_the_sidecar_else_the_config(tmp_path):
+    import math
+
+    from tests.helpers import frame_images, write_frames
+
+    for name in ("a_sidecar", "b_config"):
+        write_frames(tmp_path / name, frame_images(3), ext=".jpg")
+    write_sidecar(tmp_path / "a_sidecar.json", fps=59.94)
+    storage = Storage()
+    refs = list_clips(str(tmp_path), storage)
+    for config, expect_b in ((IngestConfig(), 30.0), (IngestConfig(frames_fps=50.0), 50.0)):
+        stage = IngestStage(config, StageContext(storage=storage, input_root=str(tmp_path)))
+        by = {Path(c.clip_uri).name: c for c in stage.process_batch(refs).outputs}
+        assert by["a_sidecar"].fps == 59.94 and by["b_config"].fps == expect_b
+    # no intrinsics anywhere: the configured field of view, as for a video without container tags
+    plain = by["b_config"]
+    assert plain.intrinsics_source == "default-fov"
+    assert plain.fx == pytest.approx(32 / math.tan(math.radians(30)), rel=1e-5) and (plain.cx, plain.cy) == (31.5, 23.5)
+    # a video's sidecar fps does not override its container's rate
+    write_video(tmp_path / "v.mp4")
+    write_sidecar(tmp_path / "v.json", fps=12.0)
+    outputs, _ = _ingest(tmp_path)
+    assert {Path(c.clip_uri).name: c.fps for c in outputs}["v.mp4"] == 30.0
+
+
+def _folder(root: Path, folder: str, frames: int = 4, **kw) -> list[Path]:
+    from tests.helpers import frame_images, write_frames
+
+    return write_frames(root / folder, frame_images(frames), **kw)
+
+
+def test_bad_frame_folders_are_rejected_with_reason(tmp_path):
+    import cv2
+
+    paths = _folder(tmp_path, "corrupt", 5)
+    paths[3].write_bytes(paths[3].read_bytes()[:200])  # truncated PNG
+    paths = _folder(tmp_path, "corrupt_jpeg", 5, ext=".jpg")
+    paths[1].write_bytes(paths[1].read_bytes()[:300])
+    paths = _folder(tmp_path, "sizes", 4)
+    cv2.imwrite(str(paths[2]), np.zeros((24, 32, 3), np.uint8))
+    for p in _folder(tmp_path, "text", 3, ext=".jpg"):
+        p.write_text("numbered, named .jpg, not an image\n")
+    for p in _folder(tmp_path, "empty", 3):
+        p.write_bytes(b"")
+    _folder(tmp_path, "gap", 3)
+    (tmp_path / "gap" / "frame_0000000003.png").rename(tmp_path / "gap" / "frame_0000000005.png")
+    _folder(tmp_path, "dup", 3, name="f_{}")
+    (tmp_path / "dup" / "f_2.png").rename(tmp_path / "dup" / "f_02.jpg")
+    (tmp_path / "dup" / "f_3.png").rename(tmp_path / "dup" / "f_2.png")
+    _folder(tmp_path, "cover", 3)
+    (tmp_path / "cover" / "cover.jpg").write_bytes((tmp_path / "cover" / "frame_0000000001.png").read_bytes())
+    _folder(tmp_path, "hands", 3)
+    write_sidecar(tmp_path / "hands.json", hands=[hand_rows(3)])
+    _folder(tmp_path, "depth", 3)
+    write_depth(tmp_path / "depth.depth.npz", 4, (64, 48))
+    write_sidecar(tmp_path / "depth.json", depth="depth.depth.npz")
+    _folder(tmp_path, "bad_fps", 3)
+    write_sidecar(tmp_path / "bad_fps.json", fps=0)
+    outputs, rejects = _ingest(tmp_path)
+    assert outputs == []
+    expect = {
+        "corrupt": "unreadable frame folder: frame_0000000004.png (frame 3) does not decode (PNG truncated or corrupt)",
+        "corrupt_jpeg": "unreadable frame folder: frame_0000000002.jpg (frame 1) does not decode (JPEG truncated or corrupt)",
+        "sizes": "unreadable frame folder: frames differ in size: frame_0000000003.png (frame 2) is 32x24, frame 0 is 64x48",
+        "text": "unreadable frame folder: frame_0000000001.jpg (frame 0) is not a JPEG or PNG image",
+        "empty": "unreadable frame folder: frame_0000000001.png (frame 0) is empty (0 bytes)",
+        "gap": "frame numbering has a gap: 2 frame(s) missing between frame_0000000002.png and frame_0000000005.png; "
+               "the frames of a folder must be numbered without gaps",
+        "dup": "frame number 2 appears twice (f_02.jpg, f_2.png)",
+        "cover": "image cover.jpg in the frame folder has no frame number; every image in it must be a numbered "
+                 "frame (frame_0000000001.jpg ...)",
+        "hands": "sidecar hands: frame 3 is past the frame folder's 3 frames",
+        "depth": "sidecar depth has 4 frames but the frame folder has 3",
+        "bad_fps": "sidecar bad_fps.json: fps: Input should be greater than 0",
+    }
+    assert rejects == expect
+
+
+def test_a_frame_folder_over_max_frames_is_refused_before_decoding(tmp_path):
+    paths = _folder(tmp_path, "long", 5)
+    paths[4].write_bytes(b"never decoded")
+    storage = Storage()
+    stage = IngestStage(IngestConfig(max_frames=4), StageContext(storage=storage, input_root=str(tmp_path)))
+    (reject,) = stage.process_batch(list_clips(str(tmp_path), storage)).rejects
+    assert reject.stage == "ingest" and reject.reason == "frame folder has 5 frames; at most 4 allowed"

@@ -1,6 +1,6 @@
 """keyframes: contact / pre-contact frames from sidecar hands and depth, and every reject path.
 
-Reject paths (stages/keyframes.py and the stages/common.py helpers it calls):
+Reject paths (stages/keyframes/ and the stages/common.py helpers it calls):
 - unsupported (backend sidecar): no sidecar hands; no sidecar depth (-> "no keyframes backend for this clip (...)")
 - intrinsics(): no camera intrinsics
 - no contact (two tips never touch with the hand at rest)

@@ -1,6 +1,6 @@
 """mask (depth-grabcut): the grasped object's mask in I_p, and every reject path.
 
-Reject paths (stages/mask.py, stages/common.py's intrinsics):
+Reject paths (stages/mask/, stages/common.py's intrinsics):
 - no camera intrinsics
 - too little valid depth in I_p (< 100 usable pixels)
 - no support plane found (RANSAC finds no non-degenerate plane)
@@ -326,7 +326,8 @@ def test_the_lifted_part_is_what_stands_above_what_stayed():
 
 
 def test_same_depth_allows_a_shaken_camera_but_not_a_moved_surface():
-    from stages.mask import _same_depth, without_thin_strips
+    from stages.mask import without_thin_strips
+    from stages.mask.regions import _same_depth
 
     depth = np.tile(np.linspace(0.5, 0.8, 60, dtype=np.float32), (40, 1))
     shaken = np.roll(depth, 2, axis=1)

@@ -7,7 +7,7 @@ from human2afford.config import ConfigError, load_config
 from human2afford.dag import STAGES, stage_keys
 from human2afford.media import decode_mask
 from stages.mask import MaskStage
-from stages.mask_models import GroundingItem, box_distance, detector_prompt, pick_box
+from stages.mask.models import GroundingItem, box_distance, detector_prompt, pick_box
 from stages.models import check_backends
 from tests.stages.chain import CLIPS, make_stage, run_stage
 from tests.tiny_models import grounding_dino_dir, real_weights, sam2_dir

@@ -25,9 +25,8 @@ from human2afford.geometry import TIPS, hand_mask
 from human2afford.media import decode_rgb, encode_mask
 from schemas import DepthRecord, MaskRecord
 from stages.base import Reject
-from stages.common import Hand, hands_by_frame, palm_px
+from stages.common import FINGER_RADIUS_M, Hand, hands_by_frame, palm_px
 from stages.depth_models import IMAGENET_MEAN, IMAGENET_STD, weights_missing
-from stages.mask import REGISTRY
 from stages.models import ModelBackend, missing_packages
 
 MEAN, STD = np.asarray(IMAGENET_MEAN, np.float32), np.asarray(IMAGENET_STD, np.float32)
@@ -95,7 +94,6 @@ def hand_box(hand: Hand) -> np.ndarray:
     return np.concatenate([uv.min(axis=0), uv.max(axis=0)])
 
 
-@REGISTRY.register("grounded-sam2")
 class GroundedSam2Mask(ModelBackend):
     config: MaskConfig
     needs = ("transformers directories of GroundingDINO (e.g. IDEA-Research/grounding-dino-tiny) in "
@@ -140,7 +138,7 @@ class GroundedSam2Mask(ModelBackend):
         mask = cv2.resize(out.logits, (record.width, record.height), interpolation=cv2.INTER_LINEAR) > 0
         at_p = hands_by_frame(record, record.hand_side).get(record.pre_contact_frame)
         if at_p is not None and record.fx is not None:  # the hand seen in I_p is never the object
-            mask &= ~hand_mask(at_p.joints_uv, at_p.joints_cam, mask.shape, float(record.fx), 0.008, 2)
+            mask &= ~hand_mask(at_p.joints_uv, at_p.joints_cam, mask.shape, float(record.fx), FINGER_RADIUS_M, 2)
         if not mask.any():
             raise Reject("grounded-sam2: SAM2's mask in the chosen box is empty")
         return [MaskRecord.extend(record, mask_p=encode_mask(mask), mask_source=self.source)]

@@ -1,0 +1,419 @@
+"""Key frames on the pixel path (``pixels``): no depth; the hands given by the sidecar or estimated
+per sampled frame (``hand_model``, see ``h2a hands``).
+
+- The joints are smoothed over ``smooth_frames`` sampled frames and the camera's motion
+  (background homographies, frame to frame) is taken out; the hand is at rest when over the
+  next ``rest_frames`` frames its fingertips stay within ``rest_motion_frac`` of the palm length
+  and its 2-D shape within ``rest_shape_frac`` on average (each limit raised to ``noise_factor``
+  times the joints' own noise floor when that is larger).
+- I_c: the first frame of a run of ``rest_frames`` at rest that follows the fingers closing (the
+  hand's 2-D shape changed by ``closing_frac`` since the hand last travelled).
+- A grasp, not a brush: once the hand has moved ``verify_shift_frac`` palm lengths after I_c, some
+  of the image patch around the tips (``grasp_follow_frac`` of the points that either moved with
+  the hand or stayed) must have moved with it (a hand that stays at
+  rest on the object to the end of the clip counts as a grasp).
+- I_p: the latest earlier frame in which neither hand (with its forearm) covers the contact region
+  around the tips, else (a hand that starts at the part) the smaller contact patch
+  (``patch_frac``); the camera's motion between I_p and I_c, measured on the background, must stay
+  within ``max_camera_rotation_deg`` and ``max_camera_shift_frac``.
+- A slot for a VLM verifier of the candidate frames (``verifier``); the offline default has none.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import cv2
+
+from human2afford.config import KeyframesConfig, digest
+from human2afford.media import encode_rgb
+from human2afford.motion import (CameraMotion, CameraPath, camera_motion, hand_similarity, max_channel_difference,
+                                 moved_with)
+from schemas import ClipRecord, HandAnnotation, KeyframeRecord
+from stages.base import Backend, Reject
+from stages.common import (ARM_TO_BORDER_FRAC, Hand, Intrinsics, arm_and_hand, hands_by_frame, intrinsics,
+                           iter_rgb_frames, palm_px, read_rgb_frames, tips_hull)
+from stages.keyframes.events import (SHAPE_JOINTS, TIP_IDS, earliest_frame, noise_raised_limits, pre_contact_candidates,
+                                     runs_of, smooth)
+from stages.vlm import DESCRIBED, VlmVerifier, described
+
+
+def shape_2d(hand: Hand) -> np.ndarray:
+    """Distances among the key joints in the image over the palm length: (15,), unitless."""
+    j = hand.joints_uv[list(SHAPE_JOINTS)]
+    d = np.linalg.norm(j[:, None] - j[None], axis=-1)
+    return d[np.triu_indices(len(SHAPE_JOINTS), 1)] / palm_px(hand)
+
+
+def fill_gaps(hands: dict[int, Hand], max_gap: int) -> dict[int, Hand]:
+    """Hands in frames between two seen ones at most ``max_gap + 1`` apart, linearly interpolated
+    (a detector's miss, or frames not sampled): a hand that was there before and after was there."""
+    frames = sorted(hands)
+    out = dict(hands)
+    for a, b in zip(frames[:-1], frames[1:]):
+        if 1 < b - a <= max_gap + 1:
+            for f in range(a + 1, b):
+                w = (f - a) / (b - a)
+                ha, hb = hands[a], hands[b]
+                out[f] = Hand(f, ha.side, (1 - w) * ha.joints_cam + w * hb.joints_cam,
+                              (1 - w) * ha.joints_uv + w * hb.joints_uv)
+    return out
+
+
+@dataclass
+class PixelEvent:
+    side: str
+    contact: int
+    region: np.ndarray  # (H, W) bool at I_c
+    pre: int | None = None
+    verify_until: int | None = None  # the frame by which the hand has moved away, if it does
+
+
+class NoVerifier:
+    """The offline default: the pixel evidence stands (a VLM verifier slots in here)."""
+
+    def __init__(self, config: KeyframesConfig):
+        self.config = config
+
+    def keep(self, record: ClipRecord, event: PixelEvent) -> str | None:
+        """None to keep the event, else why it is dropped."""
+        return None
+
+    def description(self, record: ClipRecord, event: PixelEvent) -> dict[str, str]:
+        """What the verifier says the kept event shows (instruction, action, object_category)."""
+        return {}
+
+
+VERIFIERS = {"none": NoVerifier, "vlm": VlmVerifier}  # vlm: the OpenAI-compatible VLM verifier (stages/vlm.py)
+
+
+class PixelKeyframes(Backend):
+    """Contact events from the hands' motion in the pixels; no depth. Hands come from the sidecar
+    or from the hand estimator ``hand_model`` run at ``sample_fps``."""
+
+    config: KeyframesConfig
+
+    def setup(self) -> None:
+        cfg = self.config
+        try:
+            self.verifier = VERIFIERS[cfg.verifier](cfg)
+        except KeyError:
+            from human2afford.config import ConfigError
+            raise ConfigError(f"unknown keyframes verifier {cfg.verifier!r}; known: {', '.join(VERIFIERS)}") from None
+        self.estimator = None
+
+    def _estimator(self):
+        if self.estimator is None:
+            from human2afford.handpose import make_estimator  # the models load only when a clip needs them
+            self.estimator = make_estimator(self.config.hand_model)
+            self.estimator.setup()
+        return self.estimator
+
+    def process(self, record: ClipRecord) -> list[KeyframeRecord]:
+        cfg = self.config
+        k = intrinsics(record)
+        seen, source, sampled = self._hands(record, k)
+        if not any(seen.values()):
+            raise Reject(f"no hand in any of the {sampled} sampled frames")
+        step = max(1, int(round(record.fps / cfg.sample_fps))) if not record.hands else 1
+        hands = {side: fill_gaps(by_frame, max(cfg.max_hand_gap_frames, step)) for side, by_frame in seen.items()}
+        camera = CameraPath.measure(iter_rgb_frames(self.context, record, range(record.num_frames)),
+                                    lambda f, shape: self._silhouettes(hands, f, shape, k))
+        events = self._events(record, hands, camera, k,
+                              seen_share=sum(map(len, seen.values())) * step / record.num_frames)
+        frames = self._frames_needed(events)
+        rgb = read_rgb_frames(self.context, record, frames)
+        kept, dropped = [], []
+        for e in events:
+            why = self._check(record, hands, e, rgb, k) or self.verifier.keep(record, e)
+            (dropped if why else kept).append((e, why))
+        if not kept:
+            raise Reject(dropped[0][1])
+        record_hands = self._record_hands(record, hands, [e for e, _ in kept])
+        return [KeyframeRecord(
+            **record.model_dump(exclude={"hands", "hands_source", *DESCRIBED}),
+            **described(record, self.verifier.description(record, e)), hands=record_hands, hands_source=source,
+            event_id=digest({"clip": record.clip_id, "side": e.side, "p": e.pre, "c": e.contact}),
+            event_index=index, hand_side=e.side, pre_contact_frame=e.pre, contact_frame=e.contact,
+            rgb_p=encode_rgb(rgb[e.pre]), rgb_c=encode_rgb(rgb[e.contact]),
+            keyframe_source=self.name)
+            for index, (e, _) in enumerate(kept)]
+
+    # --- hands per frame -------------------------------------------------------------------
+    def _hands(self, record: ClipRecord, k: Intrinsics) -> tuple[dict[str, dict[int, Hand]], str, int]:
+        """({side: {frame: Hand}}, who produced them, how many frames were looked at)."""
+        if record.hands:
+            sides = sorted({a.side for a in record.hands})
+            return {side: hands_by_frame(record, side) for side in sides}, record.hands_source, record.num_frames
+        step = max(1, int(round(record.fps / self.config.sample_fps)))
+        wanted = range(0, record.num_frames, step)
+        estimator = self._estimator()
+        found: dict[str, dict[int, Hand]] = {}
+        for f, estimates in estimator.track(iter_rgb_frames(self.context, record, wanted), k.as_tuple()):
+            for est in sorted(estimates, key=lambda e: -e.score):
+                if est.joints_cam is None:
+                    continue
+                found.setdefault(est.side, {}).setdefault(f, Hand(f, est.side, np.asarray(est.joints_cam, np.float64),
+                                                                  np.asarray(est.joints_uv, np.float64)))
+        return found, self.config.hand_model.estimator, len(wanted)
+
+    # --- events ----------------------------------------------------------------------------
+    def _events(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], camera: CameraPath, k: Intrinsics,
+                seen_share: float) -> list[PixelEvent]:
+        """Contact events of both hands (``hands`` with the gaps filled), I_p found where there is one."""
+        events = []
+        for side, by_frame in hands.items():
+            for c in self._contact_frames(smooth(by_frame, self.config.smooth_frames), camera):
+                events.append(PixelEvent(side, c, self._region(by_frame[c], (record.height, record.width))))
+        if not events:
+            moving = self._moving_share(hands, camera)
+            raise Reject(f"no grasp: a hand is in view in {min(seen_share, 1.0):.0%} of the frames and moving in "
+                         f"{moving:.0%} of those, but it never closes its fingers and then holds still; the clip "
+                         "must show the hand reach the object, close on it and rest (a clip that starts "
+                         "mid-grasp has no pre-contact frame)")
+        for e in events:
+            e.verify_until = self._moved_away(hands[e.side], e.contact)
+        events = self._superseded_dropped(events)
+        for e in events:
+            e.pre = self._pre_contact_frame(record, hands, e, k)
+        return sorted(events, key=lambda e: (e.contact, e.side))
+
+    def _moving_share(self, hands: dict[str, dict[int, Hand]], camera: CameraPath) -> float:
+        """Of the frames with a hand, the share in which it is not at rest (camera motion out)."""
+        flags = []
+        for by_frame in hands.values():
+            limits = self._rest_limits(by_frame, camera)  # once per hand, not once per frame
+            flags += [not self._rests_from(by_frame, f, camera, limits) for f in by_frame
+                      if all(g in by_frame for g in range(f + 1, f + self.config.rest_frames + 1))]
+        return float(np.mean(flags)) if flags else 0.0
+
+    @staticmethod
+    def _superseded_dropped(events: list[PixelEvent]) -> list[PixelEvent]:
+        """A hand that closes and rests again before it has moved away did not grasp the first
+        time (a pause on the way, the fingers still settling): its last closing is the grasp."""
+        kept = []
+        for e in events:
+            later = [o.contact for o in events if o.side == e.side and o.contact > e.contact]
+            if later and (e.verify_until is None or e.verify_until > min(later)):
+                continue
+            kept.append(e)
+        return kept
+
+    def _contact_frames(self, hands: dict[int, Hand], camera: CameraPath) -> list[int]:
+        """First frames of the runs at rest that follow the fingers closing (``_rests_from``)."""
+        limits = self._rest_limits(hands, camera)
+        at_rest = [f for f in sorted(hands) if self._rests_from(hands, f, camera, limits)]
+        return [run[0] for run in runs_of(at_rest) if self._closed_before(hands, run[0], camera)]
+
+    def _rest_limits(self, hands: dict[int, Hand], camera: CameraPath) -> tuple[float, float]:
+        """(tip motion in palms, mean shape change) a rest may show: the configured limits, or
+        ``noise_factor`` times the joints' own noise floor when it is larger (the 10th percentile
+        of the frame-to-frame changes: estimated or hand-labelled joints are never still)."""
+        cfg = self.config
+        changes = [(self._tip_motion(hands[f], hands[f + 1], camera),
+                    float(np.mean(np.abs(shape_2d(hands[f + 1]) - shape_2d(hands[f])))))
+                   for f in sorted(hands) if f + 1 in hands]
+        return noise_raised_limits((cfg.rest_motion_frac, cfg.rest_shape_frac), changes, cfg.noise_factor, 5)
+
+    @staticmethod
+    def _tip_motion(a: Hand, b: Hand, camera: CameraPath) -> float:
+        """Largest fingertip move from a's frame to b's, the camera's own motion taken out, palms."""
+        tips = list(TIP_IDS)
+        seen_from_a = camera.map(b.joints_uv[tips], b.frame, a.frame)
+        return float(np.max(np.linalg.norm(seen_from_a - a.joints_uv[tips], axis=1))) / palm_px(a)
+
+    def _rests_from(self, hands: dict[int, Hand], f: int, camera: CameraPath, limits: tuple[float, float]) -> bool:
+        """At rest at ``f``: over the next ``rest_frames`` frames no fingertip moves further than
+        the motion limit from where it is and the hand's 2-D shape (key-joint distances over the
+        palm length) changes by less than the shape limit on average: a window, so that slowly
+        closing fingers are told apart from still ones."""
+        window = [hands.get(g) for g in range(f + 1, f + self.config.rest_frames + 1)]
+        if any(h is None for h in window):
+            return False
+        start = hands[f]
+        shape = shape_2d(start)
+        return all(self._tip_motion(start, h, camera) <= limits[0]
+                   and float(np.mean(np.abs(shape_2d(h) - shape))) <= limits[1] for h in window)
+
+    def _closed_before(self, hands: dict[int, Hand], start: int, camera: CameraPath) -> bool:
+        """Whether the fingers closed (moved relative to the hand: its 2-D shape differs from the
+        shape at ``start`` by ``closing_frac``) in the frames since the hand last travelled (its
+        wrist was more than a palm length from where it rests)."""
+        now = hands[start]
+        shape_now = shape_2d(now)
+        for f in range(start - 1, -1, -1):
+            h = hands.get(f)
+            if h is None or np.linalg.norm(camera.map(h.joints_uv[:1], f, start)[0] - now.joints_uv[0]) > palm_px(now):
+                return False
+            if np.max(np.abs(shape_2d(h) - shape_now)) >= self.config.closing_frac:
+                return True
+        return False
+
+    def _region(self, hand_c: Hand, shape: tuple[int, int], frac: float | None = None) -> np.ndarray:
+        """(H, W) bool: the hull of the thumb/index/middle tips at I_c, ``frac`` (``region_frac``)
+        palms wider."""
+        frac = self.config.region_frac if frac is None else frac
+        return tips_hull(hand_c.joints_uv[list(TIP_IDS)], shape, frac * palm_px(hand_c))
+
+    def _silhouettes(self, hands: dict[str, dict[int, Hand]], f: int, shape: tuple[int, int], k: Intrinsics,
+                     extra_margin_px: int = 0, arm_length_frac: float | None = None) -> np.ndarray:
+        """(H, W) bool: both hands with their forearms (``arm_length_frac`` palms, default the
+        config's) at frame f."""
+        cfg = self.config
+        arm = cfg.arm_length_frac if arm_length_frac is None else arm_length_frac
+        covered = np.zeros(shape, bool)
+        for by_frame in hands.values():
+            covered |= arm_and_hand(by_frame.get(f), shape, k.fx, cfg.finger_radius_m,
+                                    cfg.hand_margin_px + extra_margin_px, arm)
+        return covered
+
+    def _pre_contact_frame(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], e: PixelEvent,
+                           k: Intrinsics) -> int | None:
+        """The latest frame before I_c with the contact region free of both hands and forearms;
+        else, for a hand that starts at the part (a handle), the latest that leaves the contact
+        patch (``patch_frac``) free, as the annotated path does."""
+        cfg = self.config
+        shape = (record.height, record.width)
+        frames = pre_contact_candidates(record, e.contact, cfg)
+        covers: dict[int, np.ndarray] = {}  # drawn once, as far back as a pass looks
+
+        def covered(p: int, area: np.ndarray) -> bool:
+            if p not in covers:
+                covers[p] = self._silhouettes(hands, p, shape, k)
+            return bool((covers[p] & area).any())
+
+        patch = self._region(hands[e.side][e.contact], shape, cfg.patch_frac)
+        for area in (e.region, patch):
+            free = next((p for p in frames if not covered(p, area)), None)
+            if free is not None:
+                return free
+        return None
+
+    def _moved_away(self, hands: dict[int, Hand], c: int) -> int | None:
+        """The first frame after ``c`` by which the wrist has moved ``verify_shift_frac`` palms."""
+        start = hands[c]
+        for f in sorted(g for g in hands if g > c):
+            if np.linalg.norm(hands[f].joints_uv[0] - start.joints_uv[0]) >= self.config.verify_shift_frac * palm_px(start):
+                return f
+        return None
+
+    @staticmethod
+    def _frames_needed(events: list[PixelEvent]) -> list[int]:
+        frames = set()
+        for e in events:
+            if e.pre is not None:
+                frames.update((e.pre, e.contact))
+            if e.verify_until is not None:
+                frames.update((e.contact, e.verify_until))
+                if e.pre is not None:
+                    frames.add(e.pre)
+        return sorted(frames)
+
+    # --- checks on the pixels --------------------------------------------------------------
+    def _check(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], e: PixelEvent,
+               rgb: dict[int, np.ndarray], k: Intrinsics) -> str | None:
+        """Why the event is not a usable sample, or None."""
+        cfg = self.config
+        if e.pre is None:
+            earliest = earliest_frame(record, e.contact, cfg.max_gap_s)
+            if earliest == 0:
+                return (f"the hand never left the contact region: it covers it in every frame from the start of "
+                        f"the clip to contact (frame {e.contact}), so the object is never seen unoccluded")
+            return (f"the hand never left the contact region in the {cfg.max_gap_s:g} s before contact "
+                    f"(frames {earliest}-{e.contact}); no pre-contact frame")
+        brush = self._brush(hands, e, rgb, k)
+        if brush:
+            return brush
+        grey = {f: cv2.cvtColor(rgb[f], cv2.COLOR_RGB2GRAY) for f in (e.pre, e.contact)}
+        shape = grey[e.contact].shape
+        background = ~(self._silhouettes(hands, e.pre, shape, k) | self._silhouettes(hands, e.contact, shape, k))
+        background &= ~cv2.dilate(e.region.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
+        moved = camera_motion(grey[e.pre], grey[e.contact], background, k.as_tuple())
+        if moved.rotation_deg > cfg.max_camera_rotation_deg:
+            return (f"the camera turned {moved.rotation_deg:.1f} deg between I_p (frame {e.pre}) and I_c "
+                    f"(frame {e.contact}); at most {cfg.max_camera_rotation_deg:g} deg allowed")
+        if moved.shift_px > cfg.max_camera_shift_frac * record.width:
+            return (f"the camera moved: the background shifted {moved.shift_px:.0f} px between I_p (frame {e.pre}) "
+                    f"and I_c (frame {e.contact}); at most {cfg.max_camera_shift_frac:.0%} of the width allowed")
+        return self._scene_moved(hands, e, rgb, moved, k)
+
+    def _scene_moved(self, hands: dict[str, dict[int, Hand]], e: PixelEvent, rgb: dict[int, np.ndarray],
+                     camera: CameraMotion, k: Intrinsics) -> str | None:
+        """Before a grasp the object rests: around the fingertips at I_c, outside both hands and
+        forearms, I_c must look as I_p did (the camera's motion between them taken out). When most
+        of that ring changed, the object was already moving (held from before I_p, or swung)."""
+        cfg = self.config
+        c, p = e.contact, e.pre
+        shape = rgb[c].shape[:2]
+        palm = palm_px(hands[e.side][c])
+        ring = cv2.dilate(e.region.astype(np.uint8), np.ones((int(palm) | 1, int(palm) | 1), np.uint8)).astype(bool)
+        ring &= ~e.region & ~self._bodies(hands, p, shape, k) & ~self._bodies(hands, c, shape, k)
+        if ring.sum() < 50:
+            return None
+        before = rgb[p]
+        if camera.homography is not None:
+            before = cv2.warpPerspective(before, camera.homography, shape[::-1], borderMode=cv2.BORDER_REPLICATE)
+        diff = max_channel_difference(rgb[c], before)
+        changed = float(np.mean(diff[ring] > cfg.change_tol))
+        if changed > cfg.max_scene_change_frac:
+            return (f"the object was not at rest before the grasp: around the fingertips {changed:.0%} of the scene "
+                    f"changed between I_p (frame {p}) and I_c (frame {c}) (held or swung already?)")
+        return None
+
+    def _brush(self, hands: dict[str, dict[int, Hand]], e: PixelEvent, rgb: dict[int, np.ndarray],
+               k: Intrinsics) -> str | None:
+        """A grasp takes the object along. Once the hand has moved away (frame g), the contact
+        region, where I_p showed the object unoccluded, must look different in g (the object
+        left: ``grasp_change_frac`` of the region's pixels seen in both changed), or pixels near
+        the tips at I_c must have been carried by the hand's own motion onto matching colour in g
+        (``grasp_follow_frac`` palm lengths squared of them: a drawer front pulled along). A
+        touch or a pause in mid-air leaves the region as it was."""
+        cfg = self.config
+        if e.verify_until is None:
+            return None  # at rest on the object to the end of the clip: the closed hand holds it
+        p, c, g = e.pre, e.contact, e.verify_until
+        hand_c, hand_g = hands[e.side][c], hands[e.side].get(g)
+        if hand_g is None:
+            return None
+        shape = rgb[c].shape[:2]
+        seen = e.region & ~self._bodies(hands, p, shape, k) & ~self._bodies(hands, g, shape, k)
+        if seen.sum() >= 20:
+            diff = max_channel_difference(rgb[g], rgb[p])
+            changed = float(np.mean(diff[seen] > cfg.change_tol))
+            if changed >= cfg.grasp_change_frac:
+                return None
+        else:
+            changed = float("nan")
+        m = hand_similarity(hand_c.joints_uv, hand_g.joints_uv)
+        palm = palm_px(hand_c)
+        share = 0.0
+        if m is not None:
+            near = cv2.dilate(e.region.astype(np.uint8), np.ones((int(palm) | 1, int(palm) | 1), np.uint8)).astype(bool)
+            near &= ~self._bodies(hands, c, shape, k) & ~self._bodies(hands, g, shape, k)
+            went = moved_with(rgb[c], rgb[g], m, cfg.match_tol, cfg.change_tol) & near
+            share = float(cv2.morphologyEx(went.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).sum()) / palm ** 2
+            if share >= cfg.grasp_follow_frac:
+                return None
+        if np.isnan(changed):
+            return None  # the region is hidden in I_p or in g: no evidence either way
+        return (f"a touch, not a grasp: the hand left frame {c}'s contact and the object stayed ({changed:.0%} "
+                f"of the contact region changed by frame {g}, nothing went along with the hand)")
+
+    def _bodies(self, hands: dict[str, dict[int, Hand]], f: int, shape: tuple[int, int], k: Intrinsics) -> np.ndarray:
+        """Both hands with long forearms (to the image border, as arms are) at frame f."""
+        return self._silhouettes(hands, f, shape, k, extra_margin_px=2, arm_length_frac=ARM_TO_BORDER_FRAC)
+
+    @staticmethod
+    def _record_hands(record: ClipRecord, hands: dict[str, dict[int, Hand]], events: list[PixelEvent]
+                      ) -> list[HandAnnotation]:
+        """Given hands as they came; estimated ones (gaps filled) for the frames the later stages
+        look at: I_p to I_c, and on to where the hand moved away (the mask follows the object)."""
+        if record.hands:
+            return record.hands
+        lo = min(e.pre for e in events)
+        hi = max(e.verify_until or e.contact for e in events)
+        out = [HandAnnotation(frame=f, side=side, joints_cam=h.joints_cam.ravel().tolist(),
+                              joints_uv=h.joints_uv.ravel().tolist())
+               for side, by_frame in hands.items() for f, h in by_frame.items() if lo <= f <= hi]
+        return sorted(out, key=lambda a: (a.frame, a.side))
