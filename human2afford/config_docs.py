@@ -18,7 +18,6 @@ import types
 import typing
 from typing import Any, Iterator
 
-import annotated_types as at
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
@@ -72,7 +71,7 @@ def _cell(text: str) -> str:
 
 
 def _model_of(annotation: Any) -> tuple[str, type[BaseModel]] | None:
-    """A nested model behind a field: ``("", M)`` for ``M`` or ``M | None``, ``(".<key>", M)`` for
+    """A nested model behind a field: ``("", M)`` for ``M`` or ``M | None``, ``(".<name>", M)`` for
     ``dict[str, M]``; None for a plain value."""
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return "", annotation
@@ -82,7 +81,7 @@ def _model_of(annotation: Any) -> tuple[str, type[BaseModel]] | None:
         if len(models) == 1 and len(args) == 2 and type(None) in args:
             return "", models[0]
     if origin is dict and len(args) == 2 and isinstance(args[1], type) and issubclass(args[1], BaseModel):
-        return ".<key>", args[1]
+        return ".<name>", args[1]
     return None
 
 
@@ -102,24 +101,25 @@ def _type_name(annotation: Any) -> str:
     return str(annotation).replace("typing.", "")
 
 
-_BOUNDS = ((at.Gt, "gt", "> "), (at.Ge, "ge", ">= "), (at.Lt, "lt", "< "), (at.Le, "le", "<= "))
+_BOUNDS = (("gt", "> "), ("ge", ">= "), ("lt", "< "), ("le", "<= "))
 
 
 def _bounds(field: FieldInfo) -> list[str]:
+    """The field's constraints (``Field(gt=0, le=1)``, ``min_length``/``max_length``) as text."""
     out, lengths = [], {}
     for meta in field.metadata:
-        for kind, attr, sign in _BOUNDS:
-            if isinstance(meta, kind):
+        for attr, sign in _BOUNDS:
+            if getattr(meta, attr, None) is not None:
                 out.append(sign + _value(getattr(meta, attr)))
-        if isinstance(meta, at.MinLen):
-            lengths["min"] = meta.min_length
-        if isinstance(meta, at.MaxLen):
-            lengths["max"] = meta.max_length
+        for attr in ("min_length", "max_length"):
+            if getattr(meta, attr, None) is not None:
+                lengths[attr] = getattr(meta, attr)
     if lengths:
-        if lengths.get("min") == lengths.get("max"):
-            out.append(f"length {lengths['min']}")
+        if lengths.get("min_length") == lengths.get("max_length"):
+            out.append(f"length {lengths['min_length']}")
         else:
-            out += [f"length {sign}{lengths[k]}" for k, sign in (("min", ">= "), ("max", "<= ")) if k in lengths]
+            out += [f"length {sign}{lengths[k]}" for k, sign in (("min_length", ">= "), ("max_length", "<= "))
+                    if k in lengths]
     return out
 
 
@@ -154,6 +154,8 @@ def _description(model: type[BaseModel], name: str, field: FieldInfo) -> str:
     the base model that declares it (``backend``, declared once for every stage)."""
     if field.description:
         return _cell(field.description)
+    if name in model.__dict__.get("__annotations__", {}):
+        return ""
     for cls in model.__mro__[1:]:
         if name in cls.__dict__.get("__annotations__", {}):
             return _cell(_doc(cls))
@@ -164,7 +166,7 @@ def _sections(prefix: str, model: type[BaseModel], level: int) -> Iterator[str]:
     """The section of ``model`` at dotted ``prefix``, then those of its nested models."""
     lines = [f"{'#' * level} `{prefix}`", ""]
     doc = _doc(model)
-    lines += [f"`{model.__name__}`" + (f": {doc}" if doc else "."), ""]
+    lines += [f"TOML table `[{prefix}]`, model `{model.__name__}`" + (f": {doc}" if doc else "."), ""]
     lines += ["| field | type | default | description |", "| --- | --- | --- | --- |"]
     nested = []
     for name, field in model.model_fields.items():
@@ -178,7 +180,7 @@ def _sections(prefix: str, model: type[BaseModel], level: int) -> Iterator[str]:
         if sub is not None:
             key, sub_model = sub
             see = f"fields: `{dotted}{key}.*` below"
-            description = f"{description} ({see})" if description else see.capitalize()
+            description = f"{description} ({see})" if description else see[0].upper() + see[1:]
             nested.append((dotted + key, sub_model))
         lines.append(f"| `{dotted}` | {type_text} | {_default(field)} | {description} |")
     yield "\n".join(lines) + "\n"
@@ -187,8 +189,7 @@ def _sections(prefix: str, model: type[BaseModel], level: int) -> Iterator[str]:
 
 
 _GROUPS = (
-    ("How to run", lambda name: name == "run",
-     "How a run is executed: never part of a stage's key, so changing it recomputes nothing."),
+    ("How to run", lambda name: name == "run", ""),
     ("The stages of `h2a run`", lambda name: name in STAGE_FIELDS,
      "In the order of the DAG: ingest, keyframes, depth, mask, hand, pose, track, contact, dataset."),
     ("The stages of `h2a convert-droid`", lambda name: name in DROID_STAGE_FIELDS,

@@ -205,3 +205,35 @@ def intrinsics_from_fov(width: int, height: int, hfov_deg: float) -> tuple[float
         raise ValueError(f"horizontal field of view must be in (0, 180) degrees, got {hfov_deg}")
     fx = (width / 2.0) / float(np.tan(np.radians(hfov_deg) / 2.0))
     return fx, fx, (width - 1) / 2.0, (height - 1) / 2.0
+
+
+# below this radius OpenCV's own dilation is as fast; above it its cost grows with the element's area
+_RUNS_DILATE_MIN_PX = 16
+
+
+def dilate_ellipse(mask: np.ndarray, radius_px: int) -> np.ndarray:
+    """(H, W) bool: ``mask`` dilated by OpenCV's elliptic element of size ``2 r + 1``, pixel for
+    pixel as ``cv2.dilate`` gives it, at a cost that grows with the radius rather than its square:
+    each run of set pixels in a row, widened by the element's half-width in each of the element's
+    rows, sets an interval of the row it lands on."""
+    r = int(radius_px)
+    element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    m = np.asarray(mask).astype(bool)
+    if r < _RUNS_DILATE_MIN_PX:
+        return cv2.dilate(m.astype(np.uint8), element).astype(bool)
+    h, w = m.shape
+    rows = element.astype(bool)
+    has = rows.any(axis=1)
+    half = np.array([np.flatnonzero(row).max() - r for row in rows[has]])
+    dys = np.arange(-r, r + 1)[has]
+    edges = np.diff(np.pad(m.astype(np.int8), ((0, 0), (1, 1))), axis=1)
+    ys, starts = np.nonzero(edges == 1)
+    ends = np.nonzero(edges == -1)[1]  # exclusive, in the same row-major order as the starts
+    y = ys[:, None] + dys[None, :]
+    lo = np.clip(starts[:, None] - half[None, :], 0, w)
+    hi = np.clip(ends[:, None] + half[None, :], 0, w)
+    inside = (y >= 0) & (y < h)
+    marks = np.zeros((h, w + 1), np.int32)
+    np.add.at(marks, (y[inside], lo[inside]), 1)
+    np.add.at(marks, (y[inside], hi[inside]), -1)
+    return np.cumsum(marks[:, :w], axis=1) > 0

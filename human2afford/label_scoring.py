@@ -151,6 +151,7 @@ class Labels(BaseModel):
 
     format: Literal["h2a-labels/1"]
     root: str = "."
+    labelled_by: str | None = None  # who labelled, and how (free text)
     clips: dict[str, LabelClip]
 
     @field_validator("clips")

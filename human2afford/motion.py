@@ -32,6 +32,22 @@ def corners(grey: np.ndarray, allowed: np.ndarray, n: int, min_distance: int = 7
     return found.reshape(-1, 2).astype(np.float32) if found is not None else np.zeros((0, 2), np.float32)
 
 
+def spread_corners(grey: np.ndarray, allowed: np.ndarray, n: int, grid: int = 4) -> np.ndarray:
+    """Up to ``n`` corners as :func:`corners` finds them, at most ``n / grid**2`` in each cell of a
+    ``grid`` x ``grid`` split of the frame: a textured sweater must not outvote the room behind it."""
+    h, w = grey.shape
+    per_cell = max(1, n // (grid * grid))
+    found = []
+    for i in range(grid):
+        for j in range(grid):
+            cell = np.zeros_like(allowed, dtype=bool)
+            ys, xs = slice(i * h // grid, (i + 1) * h // grid), slice(j * w // grid, (j + 1) * w // grid)
+            cell[ys, xs] = allowed[ys, xs]
+            if cell.any():
+                found.append(corners(grey, cell, per_cell))
+    return np.concatenate(found) if found else np.zeros((0, 2), np.float32)
+
+
 @dataclass(frozen=True)
 class CameraMotion:
     """How the view changed from frame a to frame b, measured on the background.
@@ -46,15 +62,25 @@ class CameraMotion:
     homography: np.ndarray | None = None  # 3x3, frame a -> frame b, where measurable
 
 
+STILL_PX = 1.0  # a background point that moved this little stayed put
+STILL_SHARE = 0.25  # the camera stood still when at least this share of the background points stayed put
+
+
 def camera_motion(a: np.ndarray, b: np.ndarray, background: np.ndarray, k: tuple[float, float, float, float],
                   max_points: int = 300, min_points: int = 12) -> CameraMotion:
     """The camera's motion between grey frames ``a`` and ``b`` from points in ``background`` (H, W)
     bool (everything but the hands, in both frames). Too little texture gives ``points = 0``."""
-    src = corners(a, background, max_points)
+    src = spread_corners(a, background, max_points)
     dst, ok = track_points(a, b, src)
     src, dst = src[ok], dst[ok]
     if len(src) < min_points:
         return CameraMotion(0.0, 0.0, 0)
+    moved = np.linalg.norm(dst - src, axis=1)
+    if float(np.mean(moved <= STILL_PX)) >= STILL_SHARE:
+        # a good part of the background stayed put: a still camera, whatever a homography fitted to
+        # the rest (a swaying body behind the hands, things being moved) would say; a camera that
+        # moves leaves nothing still
+        return CameraMotion(0.0, float(np.median(moved)), len(src), np.eye(3))
     h, inliers = cv2.findHomography(src, dst, cv2.RANSAC, 2.0)
     if h is None:
         return CameraMotion(0.0, float(np.median(np.linalg.norm(dst - src, axis=1))), 0)

@@ -1,7 +1,7 @@
 """Grade a pipeline's training samples against the ground truth of synthetic clips.
 
 Each clip `STEM.mp4` (or `STEM.mcap`, any clip extension) with a `STEM.gt.json` beside it
-(docs/conventions, "Ground truth") is matched to the dataset rows whose `clip_uri` ends in that
+(docs/format.md, "Ground truth") is matched to the dataset rows whose `clip_uri` ends in that
 file (by file stem, so the extension does not matter); of those, the row
 whose `contact_frame` is closest to the ground truth's is graded:
 
@@ -159,8 +159,9 @@ def _present(row: dict, key: str) -> bool:
 def grade_row(row: dict, gt: dict) -> dict:
     """Per-clip detail for one sample (see module doc)."""
     tips = gt.get("fingertips_uv_contact")
-    if tips:
-        a, b = (np.asarray(tips[f], float) for f in PAIR_FINGERS[gt["finger_pair"]])
+    if tips:  # by finger name, or the pair's two tips in the pair's order
+        pair = PAIR_FINGERS[gt["finger_pair"]] if isinstance(tips, dict) else (0, 1)
+        a, b = (np.asarray(tips[f], float) for f in pair)
     else:  # no fingertips anywhere: grade against the contact point itself
         a = b = np.asarray(gt["contact_uv"], float)
     uv_px = segment_distance(np.asarray(row["contact_uv"], float), a, b) \

@@ -9,7 +9,7 @@ from typing import Callable, Iterator
 import cv2
 import numpy as np
 
-from human2afford.geometry import Box, hand_mask, hand_mask_box, median
+from human2afford.geometry import Box, dilate_ellipse, hand_mask, hand_mask_box, median
 from human2afford.frames import FrameSource, frame_source
 from human2afford.media import MediaError
 from schemas import ClipRecord, HandAnnotation
@@ -67,8 +67,26 @@ def _clearance_px(hand: Hand, fx: float, clearance_m: float) -> int:
 
 
 def palm_px(hand: Hand) -> float:
-    """Palm length in pixels (wrist to middle knuckle): the unit of the pixel path's thresholds."""
-    return max(float(np.linalg.norm(hand.joints_uv[0] - hand.joints_uv[9])), 1.0)
+    """Palm length in pixels (wrist to middle knuckle): the unit of the pixel path's thresholds. A
+    palm that points at the camera is foreshortened to a fraction of its length in the image, so
+    the larger of the drawn length and the metric one seen at the hand's depth (the pixels per
+    metre of the joints' own projection) is taken."""
+    drawn = float(np.linalg.norm(hand.joints_uv[0] - hand.joints_uv[9]))
+    return max(drawn, _metric_palm_px(hand), 1.0)
+
+
+def _metric_palm_px(hand: Hand) -> float:
+    """|J0 - J9| metres at the hand's depth in pixels: the joints' pixel spread over the spread of
+    their normalised image coordinates (x / z, y / z) is the focal length. 0 when unknown."""
+    z = hand.joints_cam[:, 2]
+    if not np.all(np.isfinite(hand.joints_cam)) or np.any(z <= 0):
+        return 0.0
+    norm = hand.joints_cam[:, :2] / z[:, None]
+    spread = float(np.linalg.norm(norm - norm.mean(0)))
+    if spread <= 0:
+        return 0.0
+    focal = float(np.linalg.norm(hand.joints_uv - hand.joints_uv.mean(0))) / spread
+    return focal * float(np.linalg.norm(hand.joints_cam[0] - hand.joints_cam[9])) / float(z.mean())
 
 
 FINGER_RADIUS_M = 0.008  # the fingertip radius the stages' configs assume by default (``finger_radius_m``)
@@ -80,8 +98,7 @@ def tips_hull(tips_uv: np.ndarray, shape: tuple[int, int], widen_px: float) -> n
     pixels ``tips_uv`` (T, 2), ``widen_px`` (at least 2) pixels wider."""
     area = np.zeros(shape, np.uint8)
     cv2.fillConvexPoly(area, cv2.convexHull(np.rint(tips_uv).astype(np.int32)), 1)
-    r = max(2, int(round(widen_px)))
-    return cv2.dilate(area, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
+    return dilate_ellipse(area, max(2, int(round(widen_px))))
 
 
 def arm_and_hand(hand: Hand | None, shape: tuple[int, int], fx: float, finger_radius_m: float, margin_px: int,

@@ -30,13 +30,11 @@ def sample_rgb(png: bytes, config) -> bytes:
 def confidence(r) -> float:
     """How sure the pipeline is of a sample, in [0, 1]: the product of the evidence its stages saw
     (``hand_evidence``, ``grasp_evidence``, ``camera_evidence``, ``mask_evidence``, each 1 when
-    unambiguous), the share of tracked object points that stayed in view (half weight: the hand
-    covers some at contact by nature) and the GMM's support in the finger region. A product, so that
-    one weak link (a hand seen in few frames, an object that barely moved) is enough to lower it."""
+    unambiguous) and the GMM's support in the finger region (tracked object points there, up to
+    ``FULL_SUPPORT_POINTS``). A product, so that one weak link (a hand seen in few frames, an object
+    that barely moved) is enough to lower it. (Occluded track points say nothing here: the hand
+    covers the grasped part at contact by nature.)"""
     terms = [getattr(r, name, 1.0) for name in EVIDENCE]
-    occluded = getattr(r, "track_occluded", None)
-    if occluded:
-        terms.append(0.5 + 0.5 * (1.0 - float(np.mean(occluded))))
     if getattr(r, "gmm_components", 0):
         terms.append(min(1.0, r.contact_support / FULL_SUPPORT_POINTS))
     return float(np.clip(np.prod(terms), 0.0, 1.0))

@@ -1,4 +1,4 @@
-"""Synthetic hand-grasp clips with exact ground truth (see docs/conventions).
+"""Synthetic hand-grasp clips with exact ground truth (see docs/format.md).
 
 `generate(out_dir, clips, seed, size)` writes, per clip i, `clip_{i:04d}.mp4` with its sidecar
 `.json`, sensor-like `.depth.npz`, `.gt.json` and `.mask0.png` (with `fmt="mcap"`, an RGB-D

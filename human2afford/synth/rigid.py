@@ -1,7 +1,7 @@
 """Rotations, quaternions, projection and the conventions' gripper frame for the generator.
 
 Kept independent of the pipeline's own geometry module on purpose: the ground truth is an
-independent implementation of docs/conventions, so a shared bug cannot hide itself.
+independent implementation of docs/format.md, so a shared bug cannot hide itself.
 World frame: table plane z = 0, +z up, metres. Camera frame: OpenCV (+x right, +y down, +z fwd).
 """
 from __future__ import annotations

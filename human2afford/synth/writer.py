@@ -2,7 +2,7 @@
 NAME.masks.npz;
 or, with ``fmt="mcap"``, NAME.mcap (a ROS 2 RGB-D recording) in place of the mp4 and the depth.npz.
 
-Formats follow docs/conventions (camera frame OpenCV, metres, pixels with integer centres):
+Formats follow docs/format.md (camera frame OpenCV, metres, pixels with integer centres):
 - sidecar: intrinsics, instruction, action, object, depth (file name), hands (one entry per frame
   with any hand pixel visible: frame, side, joints_cam (21, 3) m, joints_uv (21, 2) px);
 - depth.npz: `depth` (T, H, W) uint16 millimetres, 0 = hole (sensor-like: hand and arm included);

@@ -20,13 +20,14 @@ per sampled frame (``hand_model``, see ``h2a hands``).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 import cv2
 
 from human2afford.config import KeyframesConfig, digest
+from human2afford.geometry import dilate_ellipse
 from human2afford.media import encode_rgb
 from human2afford.motion import (CameraMotion, CameraPath, camera_motion, hand_similarity, max_channel_difference,
                                  moved_with)
@@ -61,6 +62,30 @@ def fill_gaps(hands: dict[int, Hand], max_gap: int) -> dict[int, Hand]:
     return out
 
 
+def sides_by_track(found: list[tuple[int, "HandEstimate"]]) -> list[tuple[int, "HandEstimate"]]:
+    """The estimates with one side per track: its presence-weighted vote of P(right) over all its
+    frames; of two tracks seen together that vote for the same side, the one less sure of it
+    (P(right) nearer 0.5 from that side) takes the other. A per-frame side flickers on hands seen
+    from the back or edge-on, and two hands with one side would be read as one hand jumping
+    between them."""
+    votes: dict[int, list[float]] = {}
+    frames: dict[int, set[int]] = {}
+    for f, est in found:
+        w = max(float(est.score), 1e-3)
+        votes.setdefault(est.track_id, [0.0, 0.0])
+        votes[est.track_id][0] += w * float(est.side_score)
+        votes[est.track_id][1] += w
+        frames.setdefault(est.track_id, set()).add(f)
+    p_right = {t: v[0] / v[1] for t, v in votes.items()}
+    side = {t: "right" if p >= 0.5 else "left" for t, p in p_right.items()}
+    for a in sorted(p_right):
+        for b in sorted(p_right):
+            if a < b and side[a] == side[b] and len(frames[a] & frames[b]) >= 2:
+                weaker = min((a, b), key=lambda t: abs(p_right[t] - 0.5))
+                side[weaker] = "left" if side[weaker] == "right" else "right"
+    return [(f, replace(est, side=side[est.track_id])) for f, est in found]
+
+
 @dataclass
 class PixelEvent:
     side: str
@@ -68,6 +93,11 @@ class PixelEvent:
     region: np.ndarray  # (H, W) bool at I_c
     pre: int | None = None
     verify_until: int | None = None  # the frame by which the hand has moved away, if it does
+    estimated: bool = False  # the hands come from the estimator (not given)
+    # the evidence for the sample's confidence (KeyframeRecord), each in [0, 1]
+    hand_evidence: float = 1.0
+    grasp_evidence: float = 1.0
+    camera_evidence: float = 1.0
 
 
 class NoVerifier:
@@ -84,6 +114,25 @@ class NoVerifier:
         """What the verifier says the kept event shows (instruction, action, object_category)."""
         return {}
 
+
+ESTIMATE_SLACK_FRAC = 0.2  # palms by which an estimated hand may be wider than drawn
+BORDER_FRAC = 0.2  # the camera's motion is measured first on this fraction of the frame along its edges
+
+
+def border_band(shape: tuple[int, int], frac: float) -> np.ndarray:
+    """(H, W) bool: the band ``frac`` of the height (and width) wide along the frame's edges."""
+    h, w = shape
+    band = np.ones(shape, bool)
+    dy, dx = int(round(frac * h)), int(round(frac * w))
+    band[dy:h - dy, dx:w - dx] = False
+    return band
+
+
+# grasp evidence: a grasp whose object could not be seen going with the hand (the region hidden,
+# the hand lost) is kept on the strength of the hand's motion alone
+UNVERIFIED_GRASP = 0.3
+# the evidence is clear (1) at this many times the least that passes the test
+CLEAR_EVIDENCE = 3.0
 
 VERIFIERS = {"none": NoVerifier, "vlm": VlmVerifier}  # vlm: the OpenAI-compatible VLM verifier (stages/vlm.py)
 
@@ -118,15 +167,19 @@ class PixelKeyframes(Backend):
             raise Reject(f"no hand in any of the {sampled} sampled frames")
         step = max(1, int(round(record.fps / cfg.sample_fps))) if not record.hands else 1
         hands = {side: fill_gaps(by_frame, max(cfg.max_hand_gap_frames, step)) for side, by_frame in seen.items()}
+        # given hands are the truth, frames without one have none; an estimator's gaps are
+        # frames in which nobody knows where the hand was
+        detected = None if record.hands else {side: set(by_frame) for side, by_frame in seen.items()}
         camera = CameraPath.measure(iter_rgb_frames(self.context, record, range(record.num_frames)),
                                     lambda f, shape: self._silhouettes(hands, f, shape, k))
         events = self._events(record, hands, camera, k,
-                              seen_share=sum(map(len, seen.values())) * step / record.num_frames)
+                              seen_share=sum(map(len, seen.values())) * step / record.num_frames, detected=detected)
         frames = self._frames_needed(events)
         rgb = read_rgb_frames(self.context, record, frames)
         kept, dropped = [], []
         for e in events:
-            why = self._check(record, hands, e, rgb, k) or self.verifier.keep(record, e)
+            why = (self._hand_seen(e, detected, step) or self._check(record, hands, e, rgb, k)
+                   or self.verifier.keep(record, e))
             (dropped if why else kept).append((e, why))
         if not kept:
             raise Reject(dropped[0][1])
@@ -137,7 +190,8 @@ class PixelKeyframes(Backend):
             event_id=digest({"clip": record.clip_id, "side": e.side, "p": e.pre, "c": e.contact}),
             event_index=index, hand_side=e.side, pre_contact_frame=e.pre, contact_frame=e.contact,
             rgb_p=encode_rgb(rgb[e.pre]), rgb_c=encode_rgb(rgb[e.contact]),
-            keyframe_source=self.name)
+            keyframe_source=self.name, hand_evidence=e.hand_evidence, grasp_evidence=e.grasp_evidence,
+            camera_evidence=e.camera_evidence)
             for index, (e, _) in enumerate(kept)]
 
     # --- hands per frame -------------------------------------------------------------------
@@ -148,24 +202,34 @@ class PixelKeyframes(Backend):
             return {side: hands_by_frame(record, side) for side in sides}, record.hands_source, record.num_frames
         step = max(1, int(round(record.fps / self.config.sample_fps)))
         wanted = range(0, record.num_frames, step)
-        estimator = self._estimator()
         found: dict[str, dict[int, Hand]] = {}
-        for f, estimates in estimator.track(iter_rgb_frames(self.context, record, wanted), k.as_tuple()):
-            for est in sorted(estimates, key=lambda e: -e.score):
-                if est.joints_cam is None:
-                    continue
-                found.setdefault(est.side, {}).setdefault(f, Hand(f, est.side, np.asarray(est.joints_cam, np.float64),
-                                                                  np.asarray(est.joints_uv, np.float64)))
+        for f, est in sorted(self._estimates(record, k, wanted), key=lambda fe: (fe[0], -fe[1].score)):
+            found.setdefault(est.side, {}).setdefault(f, Hand(f, est.side, np.asarray(est.joints_cam, np.float64),
+                                                              np.asarray(est.joints_uv, np.float64)))
         return found, self.config.hand_model.estimator, len(wanted)
+
+    def _estimates(self, record: ClipRecord, k: Intrinsics, wanted: range) -> list[tuple[int, "HandEstimate"]]:
+        """(frame, hand) for every metric hand the estimator found in the sampled frames, each with the
+        side of its track (``sides_by_track``)."""
+        estimator = self._estimator()
+        found = [(f, est) for f, estimates in estimator.track(iter_rgb_frames(self.context, record, wanted), k.as_tuple())
+                 for est in estimates if est.joints_cam is not None]
+        return sides_by_track(found)
 
     # --- events ----------------------------------------------------------------------------
     def _events(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], camera: CameraPath, k: Intrinsics,
-                seen_share: float) -> list[PixelEvent]:
-        """Contact events of both hands (``hands`` with the gaps filled), I_p found where there is one."""
+                seen_share: float, detected: dict[str, set[int]] | None) -> list[PixelEvent]:
+        """Contact events of both hands (``hands`` with the gaps filled), I_p found where there is one
+        (among the frames in which the estimator found the event's hand, ``detected``, when estimated)."""
         events = []
         for side, by_frame in hands.items():
-            for c in self._contact_frames(smooth(by_frame, self.config.smooth_frames), camera):
-                events.append(PixelEvent(side, c, self._region(by_frame[c], (record.height, record.width))))
+            smoothed = smooth(by_frame, self.config.smooth_frames)
+            contacts = set(self._contact_frames(smoothed, camera))
+            if detected is not None and self.config.arrival_events:
+                contacts |= set(self._arrival_frames(smoothed, camera, record.fps))
+            for c in sorted(contacts):
+                events.append(PixelEvent(side, c, self._region(by_frame[c], (record.height, record.width)),
+                                         estimated=detected is not None))
         if not events:
             moving = self._moving_share(hands, camera)
             raise Reject(f"no grasp: a hand is in view in {min(seen_share, 1.0):.0%} of the frames and moving in "
@@ -176,7 +240,7 @@ class PixelKeyframes(Backend):
             e.verify_until = self._moved_away(hands[e.side], e.contact)
         events = self._superseded_dropped(events)
         for e in events:
-            e.pre = self._pre_contact_frame(record, hands, e, k)
+            e.pre = self._pre_contact_frame(record, hands, e, k, None if detected is None else detected[e.side])
         return sorted(events, key=lambda e: (e.contact, e.side))
 
     def _moving_share(self, hands: dict[str, dict[int, Hand]], camera: CameraPath) -> float:
@@ -205,6 +269,30 @@ class PixelKeyframes(Backend):
         limits = self._rest_limits(hands, camera)
         at_rest = [f for f in sorted(hands) if self._rests_from(hands, f, camera, limits)]
         return [run[0] for run in runs_of(at_rest) if self._closed_before(hands, run[0], camera)]
+
+    def _arrival_frames(self, hands: dict[int, Hand], camera: CameraPath, fps: float) -> list[int]:
+        """Frames at which a travelling hand arrives: its fingertips' speed (camera motion out) has
+        its lowest value within ``arrival_window_s`` either side, at most ``arrival_speed_frac`` of the
+        fastest over the ``approach_s`` before, after the wrist covered ``approach_palms`` palm lengths
+        in that time. A quick reach that closes on an object and takes it straight along (a cup slid
+        away) never rests; it stops, for a frame or two, where it meets the object."""
+        cfg = self.config
+        frames = [f for f in sorted(hands) if f + 1 in hands]
+        speed = {f: self._tip_motion(hands[f], hands[f + 1], camera) * fps for f in frames}
+        half = max(1, int(round(cfg.arrival_window_s * fps)))
+        back = max(2, int(round(cfg.approach_s * fps)))
+        arrivals = []
+        for f in frames:
+            near = [speed[g] for g in range(f - half, f + half + 1) if g in speed]
+            before = [g for g in range(f - back, f) if g in speed]
+            if len(before) < back // 2 or speed[f] > min(near) or any(speed[g] == speed[f] for g in before[-1:]):
+                continue
+            peak = max(speed[g] for g in before)
+            travel = sum(np.linalg.norm(camera.map(hands[g + 1].joints_uv[:1], g + 1, g)[0] - hands[g].joints_uv[0])
+                         for g in before) / palm_px(hands[f])
+            if speed[f] <= cfg.arrival_speed_frac * peak and travel >= cfg.approach_palms:
+                arrivals.append(f)
+        return arrivals
 
     def _rest_limits(self, hands: dict[int, Hand], camera: CameraPath) -> tuple[float, float]:
         """(tip motion in palms, mean shape change) a rest may show: the configured limits, or
@@ -269,13 +357,15 @@ class PixelKeyframes(Backend):
         return covered
 
     def _pre_contact_frame(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], e: PixelEvent,
-                           k: Intrinsics) -> int | None:
+                           k: Intrinsics, detected: set[int] | None = None) -> int | None:
         """The latest frame before I_c with the contact region free of both hands and forearms;
         else, for a hand that starts at the part (a handle), the latest that leaves the contact
-        patch (``patch_frac``) free, as the annotated path does."""
+        patch (``patch_frac``) free, as the annotated path does. With estimated hands only frames in
+        which the event's hand was found count (``detected``): where the estimator missed it, the
+        hand may well cover the object."""
         cfg = self.config
         shape = (record.height, record.width)
-        frames = pre_contact_candidates(record, e.contact, cfg)
+        frames = [p for p in pre_contact_candidates(record, e.contact, cfg) if detected is None or p in detected]
         covers: dict[int, np.ndarray] = {}  # drawn once, as far back as a pass looks
 
         def covered(p: int, area: np.ndarray) -> bool:
@@ -283,6 +373,12 @@ class PixelKeyframes(Backend):
                 covers[p] = self._silhouettes(hands, p, shape, k)
             return bool((covers[p] & area).any())
 
+        if detected is not None:
+            # an estimate's joints are off by a finger's width or two, and a hand an estimator found
+            # only near the object may have touched it: the estimated hand must have been clearly
+            # away, and a hand that starts at the part is not told apart from one holding it
+            clear = self._region(hands[e.side][e.contact], shape, cfg.region_frac + cfg.estimated_clearance_frac)
+            return next((p for p in frames if not covered(p, clear)), None)
         patch = self._region(hands[e.side][e.contact], shape, cfg.patch_frac)
         for area in (e.region, patch):
             free = next((p for p in frames if not covered(p, area)), None)
@@ -310,6 +406,23 @@ class PixelKeyframes(Backend):
                     frames.add(e.pre)
         return sorted(frames)
 
+    def _hand_seen(self, e: PixelEvent, detected: dict[str, set[int]] | None, step: int) -> str | None:
+        """Estimated hands: the event's hand must have been found at I_c and in at least
+        ``min_hand_seen_frac`` of the sampled frames from I_p to I_c (the rest were filled in); that
+        share is its ``hand_evidence``. A hand seen in a few frames only is as likely a false
+        detection (a face, a sleeve) as a hand."""
+        if detected is None or e.pre is None:
+            return None
+        sampled = [f for f in range(e.pre, e.contact + 1) if f % step == 0]
+        found = [f for f in sampled if f in detected[e.side]]
+        e.hand_evidence = len(found) / max(1, len(sampled))
+        if e.contact not in detected[e.side]:
+            return f"the {e.side} hand was not found at contact (frame {e.contact}), only filled in between detections"
+        if e.hand_evidence < self.config.min_hand_seen_frac:
+            return (f"the {e.side} hand was found in only {e.hand_evidence:.0%} of the sampled frames between I_p "
+                    f"(frame {e.pre}) and I_c (frame {e.contact}); at least {self.config.min_hand_seen_frac:.0%} needed")
+        return None
+
     # --- checks on the pixels --------------------------------------------------------------
     def _check(self, record: ClipRecord, hands: dict[str, dict[int, Hand]], e: PixelEvent,
                rgb: dict[int, np.ndarray], k: Intrinsics) -> str | None:
@@ -329,13 +442,19 @@ class PixelKeyframes(Backend):
         shape = grey[e.contact].shape
         background = ~(self._silhouettes(hands, e.pre, shape, k) | self._silhouettes(hands, e.contact, shape, k))
         background &= ~cv2.dilate(e.region.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
-        moved = camera_motion(grey[e.pre], grey[e.contact], background, k.as_tuple())
+        # the person's own body sways and the objects move: the frame's border, where the scene
+        # behind them shows, is measured first
+        moved = camera_motion(grey[e.pre], grey[e.contact], background & border_band(shape, BORDER_FRAC), k.as_tuple())
+        if not moved.points:
+            moved = camera_motion(grey[e.pre], grey[e.contact], background, k.as_tuple())
         if moved.rotation_deg > cfg.max_camera_rotation_deg:
             return (f"the camera turned {moved.rotation_deg:.1f} deg between I_p (frame {e.pre}) and I_c "
                     f"(frame {e.contact}); at most {cfg.max_camera_rotation_deg:g} deg allowed")
         if moved.shift_px > cfg.max_camera_shift_frac * record.width:
             return (f"the camera moved: the background shifted {moved.shift_px:.0f} px between I_p (frame {e.pre}) "
                     f"and I_c (frame {e.contact}); at most {cfg.max_camera_shift_frac:.0%} of the width allowed")
+        e.camera_evidence = 1.0 - 0.5 * max(moved.rotation_deg / cfg.max_camera_rotation_deg,
+                                            moved.shift_px / (cfg.max_camera_shift_frac * record.width))
         return self._scene_moved(hands, e, rgb, moved, k)
 
     def _scene_moved(self, hands: dict[str, dict[int, Hand]], e: PixelEvent, rgb: dict[int, np.ndarray],
@@ -347,18 +466,29 @@ class PixelKeyframes(Backend):
         c, p = e.contact, e.pre
         shape = rgb[c].shape[:2]
         palm = palm_px(hands[e.side][c])
+        bodies = self._bodies(hands, p, shape, k) | self._bodies(hands, c, shape, k)
+        if e.estimated:  # an estimate's hand is drawn thinner or off by a finger's width: kept clear of it
+            bodies = dilate_ellipse(bodies, max(1, int(round(ESTIMATE_SLACK_FRAC * palm))))
         ring = cv2.dilate(e.region.astype(np.uint8), np.ones((int(palm) | 1, int(palm) | 1), np.uint8)).astype(bool)
-        ring &= ~e.region & ~self._bodies(hands, p, shape, k) & ~self._bodies(hands, c, shape, k)
+        ring &= ~e.region & ~bodies
         if ring.sum() < 50:
             return None
         before = rgb[p]
         if camera.homography is not None:
             before = cv2.warpPerspective(before, camera.homography, shape[::-1], borderMode=cv2.BORDER_REPLICATE)
         diff = max_channel_difference(rgb[c], before)
+        inner = e.region & ~bodies
+        if e.estimated and inner.sum() >= 20:
+            arrived = float(np.mean(diff[inner] > cfg.change_tol))
+            if arrived > cfg.max_arrived_frac:
+                return (f"the object came with the hand: {arrived:.0%} of the contact region beside the hand looks "
+                        f"different at I_c (frame {c}) than at I_p (frame {p}) (carried and set down, or held from "
+                        "the start)")
         changed = float(np.mean(diff[ring] > cfg.change_tol))
         if changed > cfg.max_scene_change_frac:
             return (f"the object was not at rest before the grasp: around the fingertips {changed:.0%} of the scene "
                     f"changed between I_p (frame {p}) and I_c (frame {c}) (held or swung already?)")
+        e.grasp_evidence *= 1.0 - 0.5 * changed / cfg.max_scene_change_frac  # a scene that changed is less sure
         return None
 
     def _brush(self, hands: dict[str, dict[int, Hand]], e: PixelEvent, rgb: dict[int, np.ndarray],
@@ -371,10 +501,15 @@ class PixelKeyframes(Backend):
         touch or a pause in mid-air leaves the region as it was."""
         cfg = self.config
         if e.verify_until is None:
-            return None  # at rest on the object to the end of the clip: the closed hand holds it
+            if cfg.require_moved_with_hand:
+                return (f"no grasp seen: after contact (frame {e.contact}) the {e.side} hand stays where it is to the "
+                        "end of the clip, so the object is never seen to go with it")
+            e.grasp_evidence = UNVERIFIED_GRASP
+            return None  # at rest on the object to the end of the clip: the closed hand may hold it
         p, c, g = e.pre, e.contact, e.verify_until
         hand_c, hand_g = hands[e.side][c], hands[e.side].get(g)
         if hand_g is None:
+            e.grasp_evidence = UNVERIFIED_GRASP
             return None
         shape = rgb[c].shape[:2]
         seen = e.region & ~self._bodies(hands, p, shape, k) & ~self._bodies(hands, g, shape, k)
@@ -382,6 +517,7 @@ class PixelKeyframes(Backend):
             diff = max_channel_difference(rgb[g], rgb[p])
             changed = float(np.mean(diff[seen] > cfg.change_tol))
             if changed >= cfg.grasp_change_frac:
+                e.grasp_evidence = min(1.0, changed / (CLEAR_EVIDENCE * cfg.grasp_change_frac))
                 return None
         else:
             changed = float("nan")
@@ -394,8 +530,10 @@ class PixelKeyframes(Backend):
             went = moved_with(rgb[c], rgb[g], m, cfg.match_tol, cfg.change_tol) & near
             share = float(cv2.morphologyEx(went.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).sum()) / palm ** 2
             if share >= cfg.grasp_follow_frac:
+                e.grasp_evidence = min(1.0, share / (CLEAR_EVIDENCE * cfg.grasp_follow_frac))
                 return None
         if np.isnan(changed):
+            e.grasp_evidence = UNVERIFIED_GRASP
             return None  # the region is hidden in I_p or in g: no evidence either way
         return (f"a touch, not a grasp: the hand left frame {c}'s contact and the object stayed ({changed:.0%} "
                 f"of the contact region changed by frame {g}, nothing went along with the hand)")
@@ -408,11 +546,13 @@ class PixelKeyframes(Backend):
     def _record_hands(record: ClipRecord, hands: dict[str, dict[int, Hand]], events: list[PixelEvent]
                       ) -> list[HandAnnotation]:
         """Given hands as they came; estimated ones (gaps filled) for the frames the later stages
-        look at: I_p to I_c, and on to where the hand moved away (the mask follows the object)."""
+        look at: I_p to I_c, and on to where the hand moved away, at least a second on (the mask
+        follows the object)."""
         if record.hands:
             return record.hands
         lo = min(e.pre for e in events)
-        hi = max(e.verify_until or e.contact for e in events)
+        # and a second past contact: the mask compares I_c with where the hand has taken the object
+        hi = max(max(e.verify_until or e.contact, e.contact + int(round(record.fps))) for e in events)
         out = [HandAnnotation(frame=f, side=side, joints_cam=h.joints_cam.ravel().tolist(),
                               joints_uv=h.joints_uv.ravel().tolist())
                for side, by_frame in hands.items() for f, h in by_frame.items() if lo <= f <= hi]

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from human2afford.config import MaskConfig
-from human2afford.geometry import TIPS, depth_to_points, hand_mask, project
+from human2afford.geometry import TIPS, depth_to_points, dilate_ellipse, hand_mask, project
 from human2afford.media import decode_depth, decode_rgb, encode_mask
 from schemas import DepthRecord, MaskRecord
 from stages.base import Backend, Reject
@@ -321,7 +321,20 @@ class MotionGrabCutMask(Backend):
         region = self._grabcut(rgb_p, tips, moving, hand_p, palm)
         if region is None:
             raise Reject("mask: no object region where the fingertips close (colour model failed)")
-        return [MaskRecord.extend(record, mask_p=encode_mask(region), mask_source=self.name)]
+        return [MaskRecord.extend(record, mask_p=encode_mask(region), mask_source=self.name,
+                                  mask_evidence=self._evidence(region, _dilate(tips, palm) & ~hand_p, moving))]
+
+    @staticmethod
+    def _evidence(region: np.ndarray, zone: np.ndarray, moving: np.ndarray | None) -> float:
+        """How well the colour cut stands for the object, in [0, 1]: a cut that took most of the zone
+        within a palm of the tips found no boundary there (a low-contrast object, a dim scene), and
+        one that leaves out what moved with the hand cut the wrong thing."""
+        fill = float((region & zone).sum()) / max(1, int(zone.sum()))
+        evidence = float(np.clip(1.0 - (fill - 0.5) / 0.5, 0.2, 1.0))
+        went = moving & zone if moving is not None else None
+        if went is not None and went.sum() >= 20:
+            evidence *= 0.5 + 0.5 * float((went & region).sum()) / float(went.sum())
+        return evidence
 
     def _hands_at(self, record: DepthRecord, frame: int, shape, k: Intrinsics) -> np.ndarray:
         """(H, W) bool: every hand of ``frame`` drawn from its joints, a few pixels wider."""
@@ -379,8 +392,7 @@ class MotionGrabCutMask(Backend):
 
 
 def _dilate(mask: np.ndarray, px: float) -> np.ndarray:
-    r = max(1, int(round(px)))
-    return cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
+    return dilate_ellipse(mask, max(1, int(round(px))))
 
 
 def _far_from_colours(rgb: np.ndarray, where: np.ndarray, reference: np.ndarray, tol: float) -> np.ndarray:

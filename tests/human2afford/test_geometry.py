@@ -100,3 +100,22 @@ def test_a_hand_drawn_in_its_box_is_the_whole_frames_drawing_there_and_nothing_o
         assert np.array_equal(full[y0:y0 + h, x0:x0 + w], patch)
         full[y0:y0 + h, x0:x0 + w] = False
         assert not full.any()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_dilate_ellipse_is_opencvs_elliptic_dilation_pixel_for_pixel(seed):
+    import cv2
+
+    from human2afford.geometry import dilate_ellipse
+
+    rng = np.random.default_rng(seed)
+    h, w = int(rng.integers(40, 500)), int(rng.integers(40, 700))
+    mask = np.zeros((h, w), np.uint8)
+    for _ in range(int(rng.integers(1, 4))):  # convex polygons, as the tips' hulls are, some off the image
+        pts = rng.integers(-50, [w + 50, h + 50], size=(int(rng.integers(3, 8)), 2)).astype(np.int32)
+        cv2.fillConvexPoly(mask, cv2.convexHull(pts), 1)
+    mask |= (rng.random((h, w)) > 0.998).astype(np.uint8)  # and scattered pixels: many runs per row
+    for r in (1, 5, 16, 17, 40, int(rng.integers(41, 260))):
+        element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        assert np.array_equal(dilate_ellipse(mask, r), cv2.dilate(mask, element).astype(bool)), r
+    assert not dilate_ellipse(np.zeros((5, 7), bool), 30).any()

@@ -121,8 +121,10 @@ def test_confidence_is_the_product_of_the_stages_evidence_and_a_weak_link_lowers
     assert confidence(clear) == 1.0
     weak_grasp = SimpleNamespace(**{**vars(clear), "grasp_evidence": 0.4})
     assert confidence(weak_grasp) == pytest.approx(0.4)
-    half_hidden = SimpleNamespace(**{**vars(clear), "track_occluded": [True] * 5 + [False] * 5})
-    assert confidence(half_hidden) == pytest.approx(0.75)
+    hidden = SimpleNamespace(**{**vars(clear), "track_occluded": [True] * 10})  # the hand covers the grasp
+    assert confidence(hidden) == 1.0
+    product = SimpleNamespace(**{**vars(clear), "hand_evidence": 0.5, "camera_evidence": 0.8})
+    assert confidence(product) == pytest.approx(0.4)
     thin_support = SimpleNamespace(**{**vars(clear), "contact_support": 2})
     assert confidence(thin_support) == pytest.approx(2 / 8)
     converted = SimpleNamespace(gmm_components=0, contact_support=0)  # a converter's record: no evidence fields
