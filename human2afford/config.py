@@ -127,6 +127,8 @@ class KeyframesConfig(StageConfig):
     match_tol: int = Field(18, ge=1, le=255, description="colour difference (0-255) under which a pixel carried by the hand's motion matches")
     change_tol: int = Field(30, ge=1, le=255, description="colour difference (0-255) over which a pixel changed")
     max_scene_change_frac: float = Field(0.5, gt=0, le=1, description="reject an event when more than this fraction of the scene around the fingertips changed between I_p and I_c (the object was moving before the grasp)")
+    rest_before_s: float = Field(0.15, gt=0, description="estimated hands: around the contact, I_p must look as it did this many seconds earlier (the object rested before the hand came)")
+    max_before_change_frac: float = Field(0.3, gt=0, le=1, description="estimated hands: reject an event when more than this fraction of the scene around the contact changed in the rest_before_s before I_p (held from the start, swung or carried)")
     max_arrived_frac: float = Field(0.5, gt=0, le=1, description="estimated hands: reject an event when more than this fraction of the contact region beside the hand looks different at I_c than at I_p (the object arrived with the hand: carried and set down, or held from the start)")
     max_camera_rotation_deg: float = Field(5.0, gt=0, description="reject a pair I_p, I_c between which the camera turned more than this")
     max_camera_shift_frac: float = Field(0.05, gt=0, description="reject a pair I_p, I_c between which the background moved more than this fraction of the image width")
@@ -209,6 +211,8 @@ class HandConfig(StageConfig):
     mano_dir: str | None = Field(None, description="hamer: the directory holding the user's MANO_RIGHT.pkl (from mano.is.tue.mpg.de)")
     wilor_dir: str | None = Field(None, description="wilor: a clone of github.com/rolpotamias/WiLoR with pretrained_models/wilor_final.ckpt, pretrained_models/model_config.yaml and mano_data/MANO_RIGHT.pkl")
     hamer_box_scale: float = Field(2.0, gt=0, description="hamer: the hand crop is this many times the joints' box (HaMeR's demo rescale_factor)")
+    noise_m: float = Field(0.0005, ge=0, description="sidecar: given joints noisier than this (per-coordinate std, from their accelerations, as keyframes.joint_noise_m) are averaged over settle_frames from contact on")
+    settle_frames: int = Field(3, ge=1, description="sidecar: frames from the contact frame on whose joints are averaged for noisy given joints (the hand rests there before the object moves)")
 
 
 class PoseConfig(StageConfig):

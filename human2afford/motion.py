@@ -145,6 +145,10 @@ class CameraPath:
 
     def map(self, uv: np.ndarray, src: int, dst: int) -> np.ndarray:
         """(N, 2) pixels of frame ``src`` where they are in frame ``dst``."""
+        return apply_homography(self.homography(src, dst), uv)
+
+    def homography(self, src: int, dst: int) -> np.ndarray:
+        """3x3: frame ``src``'s pixels to frame ``dst``'s."""
         h = np.eye(3)
         if src > dst:
             for f in range(src, dst, -1):
@@ -152,7 +156,7 @@ class CameraPath:
         else:
             for f in range(src + 1, dst + 1):
                 h = np.linalg.inv(self.steps.get(f, np.eye(3))) @ h
-        return apply_homography(h, uv)
+        return h
 
     @classmethod
     def measure(cls, frames, covered, max_side: int = 320, max_points: int = 150) -> "CameraPath":

@@ -14,6 +14,7 @@ from human2afford.media import decode_rgb
 from schemas import HandRecord, MaskRecord
 from stages.base import Backend, Registry, Reject, Stage
 from stages.common import Hand, hands_by_frame, intrinsics
+from stages.keyframes.annotated import joint_noise_m
 
 REGISTRY = Registry("hand")
 
@@ -31,12 +32,25 @@ class SidecarHand(Backend):
     def unsupported(self, record: MaskRecord) -> str | None:
         return None if record.hands and record.hands_source == "sidecar" else "needs sidecar hands"
 
+    config: HandConfig
+
     def process(self, record: MaskRecord) -> list[HandRecord]:
         c, p = record.contact_frame, record.pre_contact_frame
         hands = hands_by_frame(record, record.hand_side)
         if c not in hands:
             raise Reject(f"no {record.hand_side} hand annotated at contact frame {c}")
-        return [hand_record(record, hands[c], hands.get(p), self.name)]
+        return [hand_record(record, self._settled(hands, c), hands.get(p), self.name)]
+
+    def _settled(self, hands: dict[int, Hand], c: int) -> Hand:
+        """The hand at contact; with joints noisier than ``noise_m`` (a fit, a triangulation), the
+        mean over the ``settle_frames`` from contact on (the hand rests there before the object
+        moves): each joint's noise shrinks by the square root of their number, and the pose with it."""
+        cfg = self.config
+        frames = [f for f in range(c, c + cfg.settle_frames) if f in hands]
+        if len(frames) < 2 or joint_noise_m(hands) <= cfg.noise_m:
+            return hands[c]
+        return Hand(c, hands[c].side, np.mean([hands[f].joints_cam for f in frames], axis=0),
+                    np.mean([hands[f].joints_uv for f in frames], axis=0))
 
 
 @REGISTRY.register("mediapipe")

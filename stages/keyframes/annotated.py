@@ -229,6 +229,10 @@ class SidecarKeyframes(Backend):
             hands = smooth(hands, cfg.smooth_frames)
             window = cfg.rest_frames
             speed_m, motion_m = self._rest_limits(hands, window)
+        else:
+            # clean joints still shake by a millimetre where a hand model or a fit wobbles: the
+            # limits rise to that floor (where there is none they stay as configured)
+            speed_m, motion_m = self._rest_limits(hands, window)
         for spell in runs_of([f for f in sorted(states) if states[f].contact]):
             steps = {f: self._change_over(hands, f, window)
                      for f in range(spell[0] - cfg.rest_frames, spell[-1] + 1) if f in hands and f + window in hands}

@@ -94,6 +94,7 @@ class PixelEvent:
     pre: int | None = None
     verify_until: int | None = None  # the frame by which the hand has moved away, if it does
     estimated: bool = False  # the hands come from the estimator (not given)
+    before: int | None = None  # estimated hands: a frame before I_p in which the object must look as at I_p
     # the evidence for the sample's confidence (KeyframeRecord), each in [0, 1]
     hand_evidence: float = 1.0
     grasp_evidence: float = 1.0
@@ -179,7 +180,7 @@ class PixelKeyframes(Backend):
         kept, dropped = [], []
         for e in events:
             why = (self._hand_seen(e, detected, step) or self._check(record, hands, e, rgb, k)
-                   or self.verifier.keep(record, e))
+                   or self._still_before(hands, e, rgb, k, camera) or self.verifier.keep(record, e))
             (dropped if why else kept).append((e, why))
         if not kept:
             raise Reject(dropped[0][1])
@@ -241,6 +242,8 @@ class PixelKeyframes(Backend):
         events = self._superseded_dropped(events)
         for e in events:
             e.pre = self._pre_contact_frame(record, hands, e, k, None if detected is None else detected[e.side])
+            if e.estimated and e.pre is not None and e.pre > 0:
+                e.before = max(0, e.pre - max(2, int(round(self.config.rest_before_s * record.fps))))
         return sorted(events, key=lambda e: (e.contact, e.side))
 
     def _moving_share(self, hands: dict[str, dict[int, Hand]], camera: CameraPath) -> float:
@@ -400,6 +403,8 @@ class PixelKeyframes(Backend):
         for e in events:
             if e.pre is not None:
                 frames.update((e.pre, e.contact))
+            if e.before is not None:
+                frames.add(e.before)
             if e.verify_until is not None:
                 frames.update((e.contact, e.verify_until))
                 if e.pre is not None:
@@ -537,6 +542,33 @@ class PixelKeyframes(Backend):
             return None  # the region is hidden in I_p or in g: no evidence either way
         return (f"a touch, not a grasp: the hand left frame {c}'s contact and the object stayed ({changed:.0%} "
                 f"of the contact region changed by frame {g}, nothing went along with the hand)")
+
+    def _still_before(self, hands: dict[str, dict[int, Hand]], e: PixelEvent, rgb: dict[int, np.ndarray],
+                      k: Intrinsics, camera: CameraPath) -> str | None:
+        """Estimated hands: the object rested before the hand came. Around the contact (the
+        clearance region, hands and forearms left out with some slack), I_p must look as the frame
+        ``rest_before_s`` earlier did (at most ``max_before_change_frac`` of it changed), the camera's
+        motion between them taken out: a thing already
+        swung, squeezed or carried there (held from the start) changes."""
+        if e.before is None:
+            return None
+        cfg = self.config
+        p, q = e.pre, e.before
+        shape = rgb[p].shape[:2]
+        palm = palm_px(hands[e.side][e.contact])
+        area = self._region(hands[e.side][e.contact], shape, cfg.region_frac + cfg.estimated_clearance_frac)
+        bodies = dilate_ellipse(self._bodies(hands, p, shape, k) | self._bodies(hands, q, shape, k),
+                                max(1, int(round(ESTIMATE_SLACK_FRAC * palm))))
+        seen = area & ~bodies
+        if seen.sum() < 50:
+            return None
+        earlier = cv2.warpPerspective(rgb[q], camera.homography(q, p), shape[::-1], borderMode=cv2.BORDER_REPLICATE)
+        changed = float(np.mean(max_channel_difference(rgb[p], earlier)[seen] > cfg.change_tol))
+        if changed > cfg.max_before_change_frac:
+            return (f"the object was moving before the hand reached it: {changed:.0%} of the scene around the contact "
+                    f"changed between frames {q} and {p} (I_p) (held from the start, swung or carried?)")
+        e.grasp_evidence *= 1.0 - 0.5 * changed / cfg.max_before_change_frac
+        return None
 
     def _bodies(self, hands: dict[str, dict[int, Hand]], f: int, shape: tuple[int, int], k: Intrinsics) -> np.ndarray:
         """Both hands with long forearms (to the image border, as arms are) at frame f."""

@@ -66,3 +66,28 @@ def test_real_foxglove_json_recording_is_ingested_then_stops_for_want_of_hands(r
     assert (clip["fx"], clip["fy"], clip["cx"], clip["cy"]) == (800.0, 800.0, 320.0, 240.0)  # CameraCalibration
     later = by_name["custom-camera-model.mcap"]  # a red "SAMPLE" stamp: nobody's hands in it
     assert later["stage"] != "ingest" and "hand" in later["reason"].lower()
+
+
+HELD_FROM_THE_START = ("hrt1/task_26_crackerbox.mp4", "hrt1/task_33_hang_cap.mp4",
+                       "hrt1/task_39_seasoning_on_omlette_v1.mp4", "hrt1/task_54_7s_close_fire_extinguisher_door.mp4",
+                       "hrt1/task_57_rearrange_sugrabox_shelf.mp4")
+
+
+def test_real_clips_that_start_mid_grasp_give_no_sample_and_say_why(realdata, tmp_path):
+    """Real third-person clips (labelled by eye in tests/realdata_labels.json) in which the hand
+    already holds the object in the first frame, then carries, shakes or sets it down: no frame
+    shows the object before the hand reached it, so none may become a sample (two of them did,
+    from a pre-contact frame in which the estimator had lost the hand and from a hand resting on
+    the object to the end). Each is a reject with its stage and reason (some pass keyframes and
+    end at the mask: no object region where the fingertips close)."""
+    import shutil
+
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    for name in HELD_FROM_THE_START:
+        shutil.copy(realdata / "videos" / name, videos / name.split("/")[-1])
+    report = _report(videos, tmp_path / "out")
+    assert report["clips_total"] == len(HELD_FROM_THE_START) and report["samples"] == 0
+    by_clip = {r["clip_uri"].rsplit("/", 1)[-1]: r for r in report["rejected"]}
+    assert sorted(by_clip) == sorted(n.split("/")[-1] for n in HELD_FROM_THE_START)
+    assert all(r["stage"] in ("keyframes", "mask", "contact") and r["reason"] for r in by_clip.values())

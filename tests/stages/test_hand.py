@@ -75,3 +75,21 @@ def test_only_the_other_hand_at_the_contact_frame(chain):
 
 def test_unknown_backend(chain):
     assert_unknown_backend_lists_known(HandStage, chain.context)
+
+
+def test_noisy_given_joints_are_averaged_over_the_frames_the_hand_rests_from_contact():
+    from human2afford.config import HandConfig
+    from stages.common import Hand
+    from stages.hand import SidecarHand
+
+    rng = np.random.default_rng(0)
+    true = rng.uniform(-0.05, 0.05, (21, 3)) + [0.0, 0.0, 0.5]
+    noisy = {f: Hand(f, "right", true + rng.normal(0, 0.003, (21, 3)), np.zeros((21, 2))) for f in range(10)}
+    backend = SidecarHand(HandConfig(), None)
+    settled = backend._settled(noisy, 4)
+    mean = np.mean([noisy[f].joints_cam for f in (4, 5, 6)], axis=0)
+    assert settled.frame == 4 and np.allclose(settled.joints_cam, mean)
+    assert np.abs(settled.joints_cam - true).mean() < np.abs(noisy[4].joints_cam - true).mean()
+    clean = {f: Hand(f, "right", true.copy(), np.zeros((21, 2))) for f in range(10)}
+    assert backend._settled(clean, 4) is clean[4]  # exact joints are taken as they are
+    assert SidecarHand(HandConfig(settle_frames=1), None)._settled(noisy, 4) is noisy[4]
