@@ -139,9 +139,8 @@ def _timed_rounds(opts: BenchOptions, videos: Path, work: Path, log) -> tuple[di
     executor went through first: the serial executor a fresh process (``_serial_in_fresh_process``),
     each Ray run its own local instance (started and timed apart, ``ray_start_s``). The first run
     in a process pays the imports, the stages' setup and the first touch of the memory its caches
-    grow to (a fresh worker on this VM faulted in ~700 MB, and first-touched memory costs the
-    host's time: two fresh workers took 1.2-1.7x the CPU seconds of one warm worker for the same
-    work), which a long run pays once. The warm-ups' outputs are deleted at once (see
+    grow to, and first-touched memory costs a virtual machine's host time, which a long run pays
+    once. The warm-ups' outputs are deleted at once (see
     ``_warm_up``)."""
     for name in ("serial", "ray1", "ray2"):
         if (work / "runs" / f"{name}-0").exists():
@@ -165,13 +164,9 @@ def _timed_rounds(opts: BenchOptions, videos: Path, work: Path, log) -> tuple[di
 
 
 def _warm_up(videos: Path, out: Path, executor: str, workers: int, shard_size: int) -> None:
-    """An untimed full run, its output deleted at once. On this VM, memory the kernel has to find
-    anew for a run costs the host's time. After two serial runs in the driver process, their
-    shards and a warm-up's left in the page cache, a 2-worker run's workers spent 0.6-1.2 s in
-    the kernel instead of 0.1-0.2 s (zeroing fresh pages and copying shard writes into the page
-    cache: 12 % of a system-wide profile's samples, against 0.4 %), and the run took 5.4-6.3 s
-    instead of 4.2-4.6 s; the 1-worker run did not move. Deleting the serial runs' outputs,
-    freeing the driver's caches, or deleting the warm-up's output each gave 4.4 s again."""
+    """An untimed full run, its output deleted at once: on a virtual machine, memory the kernel
+    has to find anew for a run costs the host's time, and earlier runs' shards left in the page
+    cache (or the driver's caches) slow the multi-worker runs after them (docs/benchmarks.md)."""
     _run(videos, out, executor, workers, shard_size)
     shutil.rmtree(out, ignore_errors=True)
 

@@ -37,7 +37,7 @@ TRUE_EVENT_FRAMES = 6  # a sample this close to the ground truth's contact frame
 THRESHOLDS = {"yield": (">=", 0.90), "precision": (">=", 0.97), "uv_within_15px": (">=", 0.95),
               "rot_err_deg_median": ("<=", 3.0), "finger_pair_acc": (">=", 0.95),
               "mask_iou_median": (">=", 0.85), "dz_median_m": ("<=", 0.01)}
-# issue 5's targets for clips with given hands and no depth (contact_xyz at the hand's scale)
+# the targets for clips with given hands and no depth (contact_xyz at the hand's scale)
 NO_DEPTH_THRESHOLDS = {"yield": (">=", 0.85), "uv_within_15px": (">=", 0.90),
                        "rot_err_deg_median": ("<=", 3.0), "finger_pair_acc": (">=", 0.90),
                        "mask_iou_median": (">=", 0.75), "dz_median_m": ("<=", 0.02)}

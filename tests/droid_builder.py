@@ -281,7 +281,7 @@ def camera_poses(calibration: dict, serial: str, traj: Trajectory, wrist: bool) 
 
 
 def ground_truth(traj: Trajectory, cams: np.ndarray, k, distance: float = 0.10) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
-    """(I_p step, contact_uv, contact_xyz, R_cam_from_gripper) by the definitions of issue #9."""
+    """(I_p step, contact_uv, contact_xyz, R_cam_from_gripper) by the definitions of docs/droid.md."""
     c = traj.contact_step
     tcp = traj.flange[:, :3, 3] + TCP_OFFSET * traj.flange[:, :3, 2]
     p = max(s for s in range(c) if np.linalg.norm(tcp[s] - tcp[c]) >= distance)

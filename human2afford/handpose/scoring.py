@@ -1,4 +1,4 @@
-"""Score hand estimates against labelled real hands (issue 5's rule).
+"""Score hand estimates against labelled real hands (the detection and PCK rule of docs/hands.md).
 
 A labelled hand counts as detected when a predicted hand's joint centroid lies inside its labelled
 box grown by 25 % on each side (the nearest such prediction is its match, each prediction used

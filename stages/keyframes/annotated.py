@@ -260,9 +260,8 @@ class SidecarKeyframes(Backend):
         """``runs`` (resting, after the fingers closed) without those that the closing goes on
         from: a run followed by at most ``gap`` frames, all of them changing shape, and then by
         another of the runs. With noisy joints a slow closing's steps are within the rest
-        limits, so it reads as pauses between a few frames of change: a synth clip with 1 mm of
-        joint noise rested at 38-40, changed at 41-42 and rested at 43-48, its fingers closed at
-        45; another rested at 26-30, changed at 31-34 and rested at 35-39, closed at 37. (A change
+        limits, so it reads as pauses between a few frames of change, the fingers closing only
+        in the last of them. (A change
         between two frames flags up to ``rest_frames`` windows, hence a gap of twice that.) A
         grasp held, then moved or let go, is followed by motion, not straight by another rest."""
         def closing_goes_on(r: list[int], nxt: list[int]) -> bool:

@@ -92,7 +92,7 @@ def test_given_hands_without_depth(synth_no_depth_clips, serial_run, tmp_path):
     assert score["clips_with_samples"] >= 2, format_score(score)
     # ... but the mask: of a grasp at a part it is the whole rigid thing (a mug with its handle, a
     # drawer front with its bar), which GrabCut around the fingertips, seeded by what moves with the
-    # hand, covers only to IoU ~0.65 without depth (issue #6); whole objects still meet it
+    # hand, covers only to IoU ~0.65 without depth; whole objects still meet it
     assert all(ok for key, ok in score["passed"].items() if key not in ("yield", "mask_iou_median")), format_score(score)
     assert score["by_kind"]["whole object"]["mask_iou_median"] >= 0.75, format_score(score)
     with_depth = {r["clip_uri"].rsplit("/", 1)[-1]: r["contact_frame"] for r in _dataset(serial_run[0])}
