@@ -1,4 +1,5 @@
 """human2afford/motion.py: pixel tests the stages build on."""
+import cv2
 import numpy as np
 
 from human2afford.motion import max_channel_difference, moved_with
@@ -47,3 +48,22 @@ def test_moved_with_arrived_leaves_out_the_smooth_background_ahead_of_the_object
     assert plain[ahead].mean() > 0.9 and arrived[ahead].mean() < 0.05
     assert plain[22:38, 22:38].mean() > 0.9 and arrived[22:38, 22:38].mean() > 0.9
     assert not arrived[:15].any() and not arrived[45:].any()
+
+
+def test_a_still_camera_behind_a_moving_textured_body_is_still():
+    """A textured sweater moving in front of a still room must not read as the camera turning:
+    a good share of the background points stay put, and the corners are spread over the frame."""
+    from human2afford.motion import camera_motion
+
+    rng = np.random.default_rng(3)
+    room = cv2.GaussianBlur((rng.random((240, 320)) * 255).astype(np.uint8), (9, 9), 3)  # faint texture
+    room = (128 + (room.astype(int) - 128) // 3).astype(np.uint8)
+    sweater = (rng.random((110, 140)) * 255).astype(np.uint8)  # a knit: corners everywhere
+    a, b = room.copy(), room.copy()
+    a[60:170, 90:230] = sweater
+    b[66:176, 98:238] = sweater  # the body moved 8 px right and 6 px down; the room did not
+    k = (300.0, 300.0, 160.0, 120.0)
+    moved = camera_motion(a, b, np.ones(a.shape, bool), k)
+    assert moved.points > 0 and moved.rotation_deg == 0.0
+    turned = camera_motion(room, np.roll(room, 12, axis=1), np.ones(room.shape, bool), k)  # everything moved
+    assert turned.rotation_deg > 1.0
