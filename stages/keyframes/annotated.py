@@ -125,6 +125,19 @@ def tip_motion(a: Hand, b: Hand) -> float:
     return float(np.max(np.linalg.norm(a.joints_cam[ids] - b.joints_cam[ids], axis=1)))
 
 
+def bridged(runs: list[list[int]], max_gap: int) -> list[list[int]]:
+    """Runs of frames with gaps of at most ``max_gap`` frames between them joined, the gaps filled:
+    at the edge of a grasp the touching test flickers (a tip a millimetre either side of the
+    limit, a noisy depth pixel), and one spell of touching must not read as two."""
+    out: list[list[int]] = []
+    for run in runs:
+        if out and run[0] - out[-1][-1] - 1 <= max_gap:
+            out[-1] = list(range(out[-1][0], run[-1] + 1))
+        else:
+            out.append(list(run))
+    return out
+
+
 @dataclass
 class FrameState:
     touching: tuple[bool, bool, bool]  # thumb, index, middle
@@ -233,7 +246,7 @@ class SidecarKeyframes(Backend):
             # clean joints still shake by a millimetre where a hand model or a fit wobbles: the
             # limits rise to that floor (where there is none they stay as configured)
             speed_m, motion_m = self._rest_limits(hands, window)
-        for spell in runs_of([f for f in sorted(states) if states[f].contact]):
+        for spell in bridged(runs_of([f for f in sorted(states) if states[f].contact]), cfg.rest_frames - 1):
             steps = {f: self._change_over(hands, f, window)
                      for f in range(spell[0] - cfg.rest_frames, spell[-1] + 1) if f in hands and f + window in hands}
             changing = {f for f, (shape, _) in steps.items() if shape > speed_m}
@@ -272,13 +285,13 @@ class SidecarKeyframes(Backend):
 
     @staticmethod
     def _settled(hands: dict[int, Hand], run: list[int], speed_m: float, motion_m: float) -> int:
-        """The first frame of a resting ``run`` that already has the grasp's final shape and place
-        (within the rest limits of the run's last frame). With noisy joints a slow closing can pass
-        the frame-to-frame rest test: each step is within the noise, but what adds up over the
-        closing is not."""
+        """The first frame of a resting ``run`` that already has the grasp's final shape (within the
+        rest limit of the run's last frame). With noisy joints a slow closing can pass the
+        frame-to-frame rest test: each step is within the noise, but what adds up over the closing
+        is not. Shape only: a slow lift passes that test too, and the run's last frame may be one
+        the object is already rising in; the hand keeps its shape while it lifts."""
         last = hands[run[-1]]
-        return next((f for f in run if shape_change(hands[f], last) <= speed_m and tip_motion(hands[f], last) <= motion_m),
-                    run[0])
+        return next((f for f in run if shape_change(hands[f], last) <= speed_m), run[0])
 
     @staticmethod
     def _change_over(hands: dict[int, Hand], f: int, window: int) -> tuple[float, float]:

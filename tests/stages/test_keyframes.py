@@ -420,3 +420,22 @@ def test_pixel_path_takes_the_contact_patch_when_the_hand_starts_at_the_part():
     assert backend._pre_contact_frame(record, hands, event, None) is None
     backend._silhouettes = silhouettes({f: region for f in range(20) if f != 12})  # region free at 12
     assert backend._pre_contact_frame(record, hands, event, None) == 12
+
+
+def test_a_touching_spell_that_flickers_for_a_frame_stays_one_spell():
+    from stages.keyframes.annotated import bridged
+
+    assert bridged([[1, 2], [4, 5], [9]], 1) == [[1, 2, 3, 4, 5], [9]]
+    assert bridged([[1, 2], [4, 5]], 0) == [[1, 2], [4, 5]]
+
+
+def test_a_noisy_grasp_held_briefly_before_a_slow_lift_settles_at_the_hold():
+    """The rest test passes a slow lift with noisy joints; the run's last frame is then one the
+    object rises in. The grasp settled where the hand took its final shape, not its final place."""
+    from stages.common import Hand
+    from stages.keyframes.annotated import SidecarKeyframes
+
+    shape = np.random.default_rng(1).uniform(-0.04, 0.04, (21, 3))
+    hands = {f: Hand(f, "right", shape + [0.0, -0.003 * max(0, f - 13), 0.5], np.zeros((21, 2)))
+             for f in range(10, 20)}  # held 10-13, then rising 3 mm a frame
+    assert SidecarKeyframes._settled(hands, list(range(10, 20)), 0.002, 0.004) == 10
