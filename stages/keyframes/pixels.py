@@ -10,8 +10,14 @@ per sampled frame (``hand_model``, see ``h2a hands``).
   hand's 2-D shape changed by ``closing_frac`` since the hand last travelled).
 - A grasp, not a brush: once the hand has moved ``verify_shift_frac`` palm lengths after I_c, some
   of the image patch around the tips (``grasp_follow_frac`` of the points that either moved with
-  the hand or stayed) must have moved with it (a hand that stays at
-  rest on the object to the end of the clip counts as a grasp).
+  the hand or stayed) must have moved with it; a hand that stays on the object to the end of the
+  clip shows no grasp (``require_moved_with_hand``).
+- Estimated hands (no sidecar) besides: one side per hand track; a travelling hand that stops
+  where it meets something is a contact candidate too (``arrival_events``); I_p is a frame in
+  which the estimator found the hand, with the contact region ``estimated_clearance_frac`` palms
+  wider free; the hand must be found in ``min_hand_seen_frac`` of the frames from I_p to I_c;
+  the object must look at I_c as at I_p beside the hand (``max_arrived_frac``) and at I_p as
+  ``rest_before_s`` earlier (``max_before_change_frac``).
 - I_p: the latest earlier frame in which neither hand (with its forearm) covers the contact region
   around the tips, else (a hand that starts at the part) the smaller contact patch
   (``patch_frac``); the camera's motion between I_p and I_c, measured on the background, must stay
@@ -21,6 +27,7 @@ per sampled frame (``hand_model``, see ``h2a hands``).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,6 +45,9 @@ from stages.common import (ARM_TO_BORDER_FRAC, Hand, Intrinsics, arm_and_hand, h
 from stages.keyframes.events import (SHAPE_JOINTS, TIP_IDS, earliest_frame, noise_raised_limits, pre_contact_candidates,
                                      runs_of, smooth)
 from stages.vlm import DESCRIBED, VlmVerifier, described
+
+if TYPE_CHECKING:
+    from human2afford.handpose import HandEstimate
 
 
 def shape_2d(hand: Hand) -> np.ndarray:
@@ -471,9 +481,7 @@ class PixelKeyframes(Backend):
         c, p = e.contact, e.pre
         shape = rgb[c].shape[:2]
         palm = palm_px(hands[e.side][c])
-        bodies = self._bodies(hands, p, shape, k) | self._bodies(hands, c, shape, k)
-        if e.estimated:  # an estimate's hand is drawn thinner or off by a finger's width: kept clear of it
-            bodies = dilate_ellipse(bodies, max(1, int(round(ESTIMATE_SLACK_FRAC * palm))))
+        bodies = self._bodies_at(hands, (p, c), shape, k, palm if e.estimated else None)
         ring = cv2.dilate(e.region.astype(np.uint8), np.ones((int(palm) | 1, int(palm) | 1), np.uint8)).astype(bool)
         ring &= ~e.region & ~bodies
         if ring.sum() < 50:
@@ -557,8 +565,7 @@ class PixelKeyframes(Backend):
         shape = rgb[p].shape[:2]
         palm = palm_px(hands[e.side][e.contact])
         area = self._region(hands[e.side][e.contact], shape, cfg.region_frac + cfg.estimated_clearance_frac)
-        bodies = dilate_ellipse(self._bodies(hands, p, shape, k) | self._bodies(hands, q, shape, k),
-                                max(1, int(round(ESTIMATE_SLACK_FRAC * palm))))
+        bodies = self._bodies_at(hands, (p, q), shape, k, palm)
         seen = area & ~bodies
         if seen.sum() < 50:
             return None
@@ -569,6 +576,18 @@ class PixelKeyframes(Backend):
                     f"changed between frames {q} and {p} (I_p) (held from the start, swung or carried?)")
         e.grasp_evidence *= 1.0 - 0.5 * changed / cfg.max_before_change_frac
         return None
+
+    def _bodies_at(self, hands: dict[str, dict[int, Hand]], frames: tuple[int, ...], shape: tuple[int, int],
+                   k: Intrinsics, estimate_palm: float | None = None) -> np.ndarray:
+        """(H, W) bool: both hands with long forearms in any of ``frames``; for estimated hands
+        (``estimate_palm``, their palm length in pixels) ``ESTIMATE_SLACK_FRAC`` palms wider, since an
+        estimate's hand is drawn thinner than it is or off by a finger's width."""
+        bodies = np.zeros(shape, bool)
+        for f in frames:
+            bodies |= self._bodies(hands, f, shape, k)
+        if estimate_palm is not None:
+            bodies = dilate_ellipse(bodies, max(1, int(round(ESTIMATE_SLACK_FRAC * estimate_palm))))
+        return bodies
 
     def _bodies(self, hands: dict[str, dict[int, Hand]], f: int, shape: tuple[int, int], k: Intrinsics) -> np.ndarray:
         """Both hands with long forearms (to the image border, as arms are) at frame f."""
