@@ -87,6 +87,9 @@ class VlmConfig(_Strict):
     cache_dir: str = Field("~/.cache/human2afford/vlm", description="answers by (clip, frames, prompt, model): a resumed or repeated run asks nothing twice")
     on_failure: Literal["keep", "reject"] = Field("keep", description="when every try failed: keep the event on its pixel evidence, or reject it")
     max_image_side: int = Field(768, ge=64, description="frames are sent downscaled to this longest side (PNG)")
+    task: Literal["verify", "select"] = Field("verify", description="verify: the model keeps or drops each candidate event (its I_p and I_c); select: the paper's use, the model picks I_c and I_p itself among the frames around each candidate's interaction-state change")
+    select_contact_frames: int = Field(4, ge=0, description="select: the model sees every frame within this many of the candidate contact frame")
+    select_pre_frames: int = Field(6, ge=1, description="select: ... and this many frames spread over the keyframes.max_gap_s before them (pre-contact candidates)")
 
 
 class KeyframesConfig(StageConfig):

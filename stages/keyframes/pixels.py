@@ -22,7 +22,8 @@ per sampled frame (``hand_model``, see ``h2a hands``).
   around the tips, else (a hand that starts at the part) the smaller contact patch
   (``patch_frac``); the camera's motion between I_p and I_c, measured on the background, must stay
   within ``max_camera_rotation_deg`` and ``max_camera_shift_frac``.
-- A slot for a VLM verifier of the candidate frames (``verifier``); the offline default has none.
+- The VLM verifier (``verifier``) reviews the events this path keeps as it does the annotated
+  path's (the stage runs it, ``verify.py``).
 """
 from __future__ import annotations
 
@@ -44,7 +45,7 @@ from stages.common import (ARM_TO_BORDER_FRAC, Hand, Intrinsics, arm_and_hand, h
                            iter_rgb_frames, palm_px, read_rgb_frames, tips_hull)
 from stages.keyframes.events import (SHAPE_JOINTS, TIP_IDS, earliest_frame, noise_raised_limits, pre_contact_candidates,
                                      runs_of, smooth)
-from stages.vlm import DESCRIBED, VlmVerifier, described
+from stages.vlm import DESCRIBED, described
 
 if TYPE_CHECKING:
     from human2afford.handpose import HandEstimate
@@ -111,21 +112,6 @@ class PixelEvent:
     camera_evidence: float = 1.0
 
 
-class NoVerifier:
-    """The offline default: the pixel evidence stands (a VLM verifier slots in here)."""
-
-    def __init__(self, config: KeyframesConfig):
-        self.config = config
-
-    def keep(self, record: ClipRecord, event: PixelEvent) -> str | None:
-        """None to keep the event, else why it is dropped."""
-        return None
-
-    def description(self, record: ClipRecord, event: PixelEvent) -> dict[str, str]:
-        """What the verifier says the kept event shows (instruction, action, object_category)."""
-        return {}
-
-
 ESTIMATE_SLACK_FRAC = 0.2  # palms by which an estimated hand may be wider than drawn
 BORDER_FRAC = 0.2  # the camera's motion is measured first on this fraction of the frame along its edges
 
@@ -145,9 +131,6 @@ UNVERIFIED_GRASP = 0.3
 # the evidence is clear (1) at this many times the least that passes the test
 CLEAR_EVIDENCE = 3.0
 
-VERIFIERS = {"none": NoVerifier, "vlm": VlmVerifier}  # vlm: the OpenAI-compatible VLM verifier (stages/vlm.py)
-
-
 class PixelKeyframes(Backend):
     """Contact events from the hands' motion in the pixels; no depth. Hands come from the sidecar
     or from the hand estimator ``hand_model`` run at ``sample_fps``."""
@@ -155,12 +138,6 @@ class PixelKeyframes(Backend):
     config: KeyframesConfig
 
     def setup(self) -> None:
-        cfg = self.config
-        try:
-            self.verifier = VERIFIERS[cfg.verifier](cfg)
-        except KeyError:
-            from human2afford.config import ConfigError
-            raise ConfigError(f"unknown keyframes verifier {cfg.verifier!r}; known: {', '.join(VERIFIERS)}") from None
         self.estimator = None
 
     def _estimator(self):
@@ -190,14 +167,14 @@ class PixelKeyframes(Backend):
         kept, dropped = [], []
         for e in events:
             why = (self._hand_seen(e, detected, step) or self._check(record, hands, e, rgb, k)
-                   or self._still_before(hands, e, rgb, k, camera) or self.verifier.keep(record, e))
+                   or self._still_before(hands, e, rgb, k, camera))
             (dropped if why else kept).append((e, why))
         if not kept:
             raise Reject(dropped[0][1])
         record_hands = self._record_hands(record, hands, [e for e, _ in kept])
         return [KeyframeRecord(
             **record.model_dump(exclude={"hands", "hands_source", *DESCRIBED}),
-            **described(record, self.verifier.description(record, e)), hands=record_hands, hands_source=source,
+            **described(record, {}), hands=record_hands, hands_source=source,
             event_id=digest({"clip": record.clip_id, "side": e.side, "p": e.pre, "c": e.contact}),
             event_index=index, hand_side=e.side, pre_contact_frame=e.pre, contact_frame=e.contact,
             rgb_p=encode_rgb(rgb[e.pre]), rgb_c=encode_rgb(rgb[e.contact]),

@@ -279,9 +279,10 @@ def stayed_after_contact(context, cfg: MaskConfig, record: DepthRecord, hand_c: 
     has moved on (:func:`moved_with_hand`'s), those whose depth changed, and the hand and forearm
     in I_c or in g (neither). Depth, not colour: a plain surface that moves keeps its colour. By
     g a door has swung open enough that only a strip along its hinge stays, and not so far that
-    it hides the door beside it. None when the hand does not move."""
+    it hides the door beside it. None when the hand does not move, or when the clip has no sensor
+    depth (a depth model gave I_p's and I_c's only: no later frame's depth to compare)."""
     later = _hand_motion_after(cfg, record, hand_c)
-    if later is None or record.depth_c is None:
+    if later is None or record.depth_c is None or record.depth_uri is None:
         return None
     g, _, hand_g = later
     depth_c = decode_depth(record.depth_c)

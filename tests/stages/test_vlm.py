@@ -28,7 +28,8 @@ class FakeVlmServer:
     order; "ok" once it is empty): "ok", "no", "500", "slow", "garbage", "badjson"."""
 
     def __init__(self):
-        self.script: list[str] = []
+        self.script: list = []
+        self.default = "ok"
         self.requests: list[dict] = []
         self.auth: list[str | None] = []
         server = self
@@ -41,14 +42,16 @@ class FakeVlmServer:
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
                 server.requests.append(body)
                 server.auth.append(self.headers.get("Authorization"))
-                mode = server.script.pop(0) if server.script else "ok"
-                if mode == "500":
-                    self.send_error(500, "overloaded")
+                mode = server.script.pop(0) if server.script else server.default
+                if mode in ("500", "400", "401", "429"):
+                    self.send_error(int(mode), "refused")
                     return
+                if callable(mode):  # answers from what it was asked
+                    mode = json.dumps(mode(body))
                 if mode == "slow":
                     time.sleep(1.5)
                 content = {"ok": json.dumps(YES), "slow": json.dumps(YES), "no": json.dumps(NO),
-                           "garbage": "I think it is a mug!", "badjson": json.dumps({"contact": "maybe"})}[mode]
+                           "garbage": "I think it is a mug!", "badjson": json.dumps({"contact": "maybe"})}.get(mode, mode)
                 data = json.dumps({"choices": [{"message": {"role": "assistant", "content": content}}]}).encode()
                 self.send_response(200)
                 self.send_header("Content-Type", "application/json")
@@ -79,11 +82,11 @@ def _vlm(server, tmp_path, **extra):
             "retries": 4, "backoff_s": 0.01, "cache_dir": str(tmp_path / "cache"), **extra}
 
 
-def _run(chain, server, tmp_path, monkeypatch, **extra):
+def _run(chain, server, tmp_path, monkeypatch, backend="pixels", **extra):
     from human2afford.config import VlmConfig
 
     monkeypatch.setenv("H2A_TEST_VLM_KEY", KEY)
-    return run_stage(KeyframesStage, chain.context, chain_no_depth_inputs(chain), backend="pixels", verifier="vlm",
+    return run_stage(KeyframesStage, chain.context, chain_no_depth_inputs(chain), backend=backend, verifier="vlm",
                      vlm=VlmConfig(**_vlm(server, tmp_path, **extra)))
 
 
@@ -240,3 +243,61 @@ def test_a_pipeline_run_then_a_second_run_pays_nothing_twice(chain_no_depth, ser
     assert [r["instruction"] for r in dataset_rows(tmp_path / "b")] == [r["instruction"] for r in rows]
     for out in (tmp_path / "a", tmp_path / "b"):
         assert not [p for p in out.rglob("*") if p.is_file() and KEY.encode() in p.read_bytes()]
+
+
+def test_a_refusal_is_not_retried_but_a_rate_limit_is(chain_no_depth, server, tmp_path, monkeypatch):
+    server.default = "400"
+    refused = _run(chain_no_depth, server, tmp_path, monkeypatch, on_failure="reject")
+    assert refused.outputs == [] and len(server.requests) == len(refused.rejects)  # one request per event
+    assert {r.reason for r in refused.rejects} == {"vlm verifier unavailable: refused: HTTP 400"}
+    server.default, server.script, server.requests = "ok", ["429", "429"], []
+    limited = _run(chain_no_depth, server, tmp_path, monkeypatch, on_failure="reject", cache_dir=str(tmp_path / "c2"))
+    assert limited.rejects == [] and len(server.requests) == len(limited.outputs) + 2
+
+
+def test_the_annotated_path_is_verified_too(chain, server, tmp_path, monkeypatch):
+    """verifier = "vlm" with given hands and sensor depth: the VLM's no drops the events there too."""
+    server.default = "no"
+    result = _run(chain, server, tmp_path, monkeypatch, backend="sidecar")
+    assert result.outputs == [] and len(result.rejects) == CLIPS and len(server.requests) == CLIPS
+    assert all(r.reason.startswith("vlm: no contact at frame") for r in result.rejects)
+
+
+def _image_of(frames_text: str, frame: int) -> int:
+    """The image number the selection prompt gives ``frame``."""
+    import re
+
+    return {int(f): int(i) for i, f in re.findall(r"image (\d+) = frame (\d+)", frames_text)}[frame]
+
+
+def test_select_moves_the_frames_where_the_vlm_points(chain, server, tmp_path, monkeypatch):
+    """task = "select": the model sees the frames around the candidate and picks I_c and I_p; the
+    event then has them (frames, images, id), and a pick out of order is a reject that says so."""
+    import re
+
+    found = run_stage(KeyframesStage, chain.context, chain_no_depth_inputs(chain), backend="sidecar")
+
+    def pick(body):  # the frame after the candidate's contact (the last shown is 4 after it), the first shown
+        text = body["messages"][1]["content"][0]["text"]
+        frames = [int(f) for f in re.findall(r"= frame (\d+)", text)]
+        assert len(frames) == len(body["messages"][1]["content"]) - 1 and frames == sorted(set(frames))
+        contact = frames[-1] - 4
+        return {"contact_image": _image_of(text, contact + 1), "pre_contact_image": 1,
+                "object_category": "mug", "reason": "the fingers close at this frame"}
+
+    server.default = pick
+    result = _run(chain, server, tmp_path, monkeypatch, backend="sidecar", task="select")
+    assert result.rejects == [] and len(result.outputs) == CLIPS
+    for out, before in zip(result.outputs, found.outputs):
+        assert out.contact_frame == before.contact_frame + 1
+        assert out.pre_contact_frame < before.contact_frame - 4 and out.pre_contact_frame != before.pre_contact_frame
+        assert out.event_id != before.event_id and out.rgb_c != before.rgb_c and out.rgb_p != before.rgb_p
+    server.default = lambda body: {"contact_image": 2, "pre_contact_image": 5, "reason": "?"}
+    backwards = _run(chain, server, tmp_path, monkeypatch, backend="sidecar", task="select",
+                     cache_dir=str(tmp_path / "c3"))
+    assert backwards.outputs == [] and {r.reason.split(" (")[0] for r in backwards.rejects} == {
+        "vlm: chose images 5 and 2 of " + r.reason.split(" of ")[1].split(" ")[0] for r in backwards.rejects}
+    server.default = lambda body: {"contact_image": None, "pre_contact_image": None, "reason": "a wave"}
+    none = _run(chain, server, tmp_path, monkeypatch, backend="sidecar", task="select", cache_dir=str(tmp_path / "c4"))
+    assert none.outputs == [] and all("vlm: no grasp in the frames around" in r.reason and "(a wave)" in r.reason
+                                      for r in none.rejects)
