@@ -50,7 +50,40 @@ def format_rows(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run_backends(cfg: PipelineConfig, as_json: bool) -> int:
+def paper_rows(cfg: PipelineConfig, rows: list[dict]) -> list[dict]:
+    """One row per model of the paper (presets.PAPER_MODELS): the backend that runs it here, whether
+    it is usable under ``cfg``, what is missing and where to get it; or that it has no backend
+    yet and what the preset uses instead."""
+    from human2afford.presets import PAPER_MODELS
+
+    by_key = {(r["stage"], r["backend"]): r for r in rows}
+    out = []
+    for m in PAPER_MODELS:
+        row = by_key.get((m.stage, m.backend)) if m.backend else None
+        out.append({"model": m.model, "role": m.role, "stage": m.stage, "backend": m.backend,
+                    "usable": bool(row and row["usable"]), "missing": row["missing"] if row else [],
+                    "needs": row["needs"] if row else "", "instead": m.instead,
+                    "selected": bool(row and row["selected"])})
+    return out
+
+
+def format_paper(models: list[dict]) -> str:
+    lines = ["the paper's models (--preset paper):"]
+    for m in models:
+        if m["backend"] is None:
+            lines.append(f"  {m['model']} ({m['role']}): no backend yet; the preset uses {m['instead']}")
+            continue
+        state = "ready" if m["usable"] else "missing: " + "; ".join(m["missing"])
+        lines.append(f"  {m['model']} ({m['role']}): {m['stage']} backend {m['backend']!r}, {state}")
+        if not m["usable"] and m["needs"]:
+            lines.append(f"      get: {m['needs']}")
+    return "\n".join(lines)
+
+
+def run_backends(cfg: PipelineConfig, as_json: bool, paper: bool = False) -> int:
     rows = backend_rows(cfg)
-    print(json.dumps(rows, indent=1) if as_json else format_rows(rows))
+    if as_json:
+        print(json.dumps({"backends": rows, "paper": paper_rows(cfg, rows)} if paper else rows, indent=1))
+    else:
+        print(format_rows(rows) + ("\n\n" + format_paper(paper_rows(cfg, rows)) if paper else ""))
     return 0

@@ -39,7 +39,13 @@ def _noise(text: str) -> tuple[float, float]:
     return mm / 1000.0, px
 
 
+def _add_preset(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", help="a configuration shipped with h2a, refined by --config and --set "
+                                    "(paper: the RoboPCA paper's models; docs/paper.md)")
+
+
 def _add_run_options(p: argparse.ArgumentParser) -> None:
+    _add_preset(p)
     p.add_argument("--config", help="TOML file with [run] and per-stage sections")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one config value (repeatable), e.g. --set track.num_points=500")
@@ -126,6 +132,7 @@ def _parser() -> argparse.ArgumentParser:
 
     backends = sub.add_parser("backends", help="every stage's backends: usable here and now, and what is missing")
     backends.add_argument("--json", action="store_true", help="a JSON list of rows")
+    _add_preset(backends)
     backends.add_argument("--config", help="TOML file (model directories, endpoints)")
     backends.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                           help="override one config value (repeatable), e.g. --set depth.model_dir=/models/da2")
@@ -216,7 +223,7 @@ def _add_train_commands(sub) -> None:
 def _load_cfg(args: argparse.Namespace):
     from human2afford.config import load_config
 
-    return load_config(args.config, args.overrides, executor=args.executor, num_workers=args.num_workers,
+    return load_config(args.config, args.overrides, preset=args.preset, executor=args.executor, num_workers=args.num_workers,
                        ray_address=args.ray_address, s3_endpoint=args.s3_endpoint, shard_size=args.shard_size,
                        shard_bytes=args.shard_bytes, max_in_flight=args.max_in_flight,
                        progress=False if args.no_progress else None)
@@ -516,7 +523,8 @@ def cmd_backends(args: argparse.Namespace) -> int:
     from human2afford.backends import run_backends
     from human2afford.config import load_config
 
-    return run_backends(load_config(args.config, args.overrides), args.json)
+    return run_backends(load_config(args.config, args.overrides, preset=args.preset), args.json,
+                        paper=args.preset == "paper")
 
 
 COMMANDS["backends"] = cmd_backends

@@ -206,12 +206,15 @@ class MaskConfig(StageConfig):
     hand_box_iou: float = Field(0.6, gt=0, le=1, description="grounded-sam2: a box overlapping the hand's own box more than this is the hand, not the object")
     detector_short_side: int = Field(800, ge=32, description="grounded-sam2: GroundingDINO input's shorter side (its processor's 800)")
     detector_max_side: int = Field(1333, ge=32, description="grounded-sam2: ... and longest side at most this")
+    segment_frame: Literal["pre_contact", "contact"] = Field("pre_contact", description="grounded-sam2: segment I_p directly (the hand's prior projected into it), or I_c, where the hand's box says which object it holds, the mask then carried to I_p by tracked points and completed there by SAM2 (the paper's order)")
+    carry_iou: float = Field(0.5, ge=0, le=1, description="grounded-sam2, segment_frame=contact: SAM2's mask on I_p is kept when its IoU with the mask carried from I_c reaches this; else the carried mask")
 
 
 class HandConfig(StageConfig):
     model: HandPoseConfig = Field(default_factory=HandPoseConfig, description="hand estimator run on I_c when keyframes left no estimated hand there")
     hamer_checkpoint: str | None = Field(None, description="hamer: the user-installed HaMeR's checkpoint (_DATA/hamer_ckpts/checkpoints/hamer.ckpt)")
     mano_dir: str | None = Field(None, description="hamer: the directory holding the user's MANO_RIGHT.pkl (from mano.is.tue.mpg.de)")
+    hamer_dir: str | None = Field(None, description="hamer: the directory holding HaMeR's _DATA (data/mano/MANO_RIGHT.pkl, data/mano_mean_params.npz), which its code reads relative to the working directory; unset: the one above the checkpoint's _DATA")
     wilor_dir: str | None = Field(None, description="wilor: a clone of github.com/rolpotamias/WiLoR with pretrained_models/wilor_final.ckpt, pretrained_models/model_config.yaml and mano_data/MANO_RIGHT.pkl")
     hamer_box_scale: float = Field(2.0, gt=0, description="hamer: the hand crop is this many times the joints' box (HaMeR's demo rescale_factor)")
     noise_m: float = Field(0.0005, ge=0, description="sidecar: given joints noisier than this (per-coordinate std, from their accelerations, as keyframes.joint_noise_m) are averaged over settle_frames from contact on")
@@ -424,12 +427,26 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
     node[keys[-1]] = _parse_value(text.strip())
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] = (), **run: Any) -> PipelineConfig:
-    """TOML file (optional) + ``section.key=value`` overrides + run settings -> validated config."""
+def merged(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``top``'s values over it, section by section (nested tables merge)."""
+    out = dict(base)
+    for key, value in top.items():
+        out[key] = merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] = (), preset: str | None = None,
+                **run: Any) -> PipelineConfig:
+    """Preset (optional, shipped: human2afford/presets) + TOML file (optional) + ``section.key=value``
+    overrides + run settings, each over the one before -> validated config."""
     data: dict[str, Any] = {}
+    if preset is not None:
+        from human2afford.presets import load_preset
+
+        data = load_preset(preset)
     if path is not None:
         try:
-            data = tomllib.loads(Path(path).read_text())
+            data = merged(data, tomllib.loads(Path(path).read_text()))
         except (OSError, tomllib.TOMLDecodeError) as e:
             raise ConfigError(f"cannot read config {path}: {e}") from None
     for o in overrides:

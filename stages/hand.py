@@ -55,17 +55,14 @@ class SidecarHand(Backend):
 
 @REGISTRY.register("mediapipe")
 class MediaPipeHand(Backend):
-    """The bundled MediaPipe hand model's joints, placed in the camera frame by PnP."""
+    """The bundled MediaPipe hand model's joints, placed in the camera frame by PnP: the ones
+    keyframes estimated with it, else (sidecar hands, or another estimator's) its own estimate on
+    I_c."""
 
     config: HandConfig
 
     def setup(self) -> None:
         self._model = None
-
-    def unsupported(self, record: MaskRecord) -> str | None:
-        if record.hands_source not in ("sidecar", self.name):
-            return f"hands come from {record.hands_source}"
-        return None
 
     def process(self, record: MaskRecord) -> list[HandRecord]:
         c, p = record.contact_frame, record.pre_contact_frame

@@ -26,7 +26,25 @@ from schemas import HandRecord, MaskRecord
 from stages.base import Reject
 from stages.common import Hand, hands_by_frame, intrinsics
 from stages.hand import REGISTRY, hand_record
-from stages.models import ModelBackend, missing_packages, missing_path
+from stages.models import ModelBackend, missing_packages, missing_path, working_directory
+
+
+# what HaMeR's code reads relative to the working directory (CACHE_DIR_HAMER = "./_DATA"): the MANO
+# model its config names and the mean MANO parameters its head starts from
+HAMER_DATA = ("_DATA/data/mano/MANO_RIGHT.pkl", "_DATA/data/mano_mean_params.npz")
+
+
+def hamer_root(config: HandConfig) -> Path | None:
+    """The directory holding HaMeR's ``_DATA``: ``hand.hamer_dir``, else the one above the
+    checkpoint's ``_DATA`` (``<clone>/_DATA/hamer_ckpts/checkpoints/hamer.ckpt``); None when neither."""
+    if config.hamer_dir:
+        return Path(config.hamer_dir).expanduser().resolve()
+    if not config.hamer_checkpoint:
+        return None
+    for parent in Path(config.hamer_checkpoint).expanduser().resolve().parents:
+        if parent.name == "_DATA":
+            return parent.parent
+    return None
 
 
 def camera_translation(cam: np.ndarray, box_center: np.ndarray, box_size: float, image_wh: tuple[int, int],
@@ -46,16 +64,29 @@ class HamerHand(ModelBackend):
              "(mano.is.tue.mpg.de, registration) in hand.mano_dir")
 
     def requirements(self) -> list[str]:
-        return (missing_packages("hamer", "chumpy")  # chumpy: real MANO pickles hold chumpy arrays
-                + missing_path(self.config.hamer_checkpoint, "HaMeR checkpoint", "hand.hamer_checkpoint")
-                + missing_path(self.config.mano_dir, "MANO model", "hand.mano_dir", "MANO_RIGHT.pkl"))
+        problems = (missing_packages("hamer", "chumpy")  # chumpy: real MANO pickles hold chumpy arrays
+                    + missing_path(self.config.hamer_checkpoint, "HaMeR checkpoint", "hand.hamer_checkpoint")
+                    + missing_path(self.config.mano_dir, "MANO model", "hand.mano_dir", "MANO_RIGHT.pkl"))
+        if self.config.hamer_checkpoint and not problems:
+            config_yaml = Path(self.config.hamer_checkpoint).expanduser().parent.parent / "model_config.yaml"
+            if not config_yaml.exists():
+                problems.append(f"HaMeR model config: {config_yaml} is missing (it comes with the checkpoint)")
+            root = hamer_root(self.config)
+            if root is None:
+                problems.append("HaMeR data: set hand.hamer_dir (the directory holding HaMeR's _DATA; the checkpoint "
+                                "is not inside one)")
+            else:
+                problems += missing_path(str(root), "HaMeR data", "hand.hamer_dir", *HAMER_DATA)
+        return problems
 
     def load(self, device: str) -> None:
         import torch
         from hamer.models import load_hamer
 
         self.torch, self.device = torch, device
-        self.model, self.model_cfg = load_hamer(self.config.hamer_checkpoint)
+        checkpoint = str(Path(self.config.hamer_checkpoint).expanduser().resolve())
+        with working_directory(hamer_root(self.config)):  # HaMeR reads ./_DATA (its CACHE_DIR_HAMER)
+            self.model, self.model_cfg = load_hamer(checkpoint)
         self.model = self.model.to(device).eval()
 
     def setup(self) -> None:
@@ -156,20 +187,14 @@ class WilorHand(HamerHand):
             sys.path.insert(0, str(self.clone))
 
     def load(self, device: str) -> None:
-        import os
-
         import torch
 
         self._on_path()
         from wilor.models import load_wilor
 
         self.torch, self.device = torch, device
-        here = os.getcwd()
-        os.chdir(self.clone)  # load_wilor points MANO at ./mano_data/
-        try:
+        with working_directory(self.clone):  # load_wilor points MANO at ./mano_data/
             self.model, self.model_cfg = load_wilor(str(self.clone / WILOR_FILES[2]), str(self.clone / WILOR_FILES[1]))
-        finally:
-            os.chdir(here)
         self.model = self.model.to(device).eval()
 
     def _model_cfg(self):

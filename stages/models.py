@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import ast
 import importlib.util
+import os
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, ClassVar
 
@@ -79,6 +81,18 @@ def load_hub_model(repo_dir: str, entry: str, **kwargs):
     import torch
 
     return torch.hub.load(str(Path(repo_dir).expanduser()), entry, source="local", **kwargs)
+
+
+@contextmanager
+def working_directory(path: Path):
+    """Run the block in ``path`` (a model's code that reads files relative to the working
+    directory), then return to where the process was."""
+    here = os.getcwd()
+    os.chdir(path)
+    try:
+        yield
+    finally:
+        os.chdir(here)
 
 
 def pick_device(wanted: str) -> str:
@@ -208,7 +222,8 @@ def check_backends(cfg: PipelineConfig, stages) -> None:
         problems += [f"{stage.name} backend {cls.name!r}: {p}" for p in backend.requirements()]
     problems += verifier_problems(cfg)
     if problems:
-        raise ConfigError("; ".join(problems))
+        raise ConfigError(f"{len(problems)} thing{'s' if len(problems) > 1 else ''} missing for the configured models "
+                          "(h2a backends says where to get each):\n" + "\n".join(f"  {p}" for p in problems))
 
 
 def verifier_problems(cfg: PipelineConfig) -> list[str]:

@@ -218,4 +218,6 @@ def ground_truth(clip: Clip, name: str, holes: dict) -> dict:
           "depth_holes": {k: round(v, 4) for k, v in holes.items()}}
     if clip.jitter:
         gt["uv_frame"] = c
+        # per frame, in the nominal camera's frame: the oracle stand-ins follow scene points with them
+        gt["camera_poses"] = [{"R_wc": _r(cam_t.R_wc.ravel(), 8), "C": _r(cam_t.C, 6)} for cam_t in clip.cameras]
     return gt

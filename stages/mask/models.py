@@ -7,6 +7,13 @@ backends do: the camera is static between I_p and I_c, and must not be the hand 
 remaining box and a positive point at the fingertips' centre prompt SAM2 (transformers'
 ``Sam2Model``, ``mask.sam2_dir``), whose mask, minus the hand seen in I_p, is the object's.
 
+``mask.segment_frame = "contact"`` is the paper's order: the detector and SAM2 run on I_c, where
+the hand's box says which object it holds (a box must overlap the fingertips' reach there and not
+be the hand itself); the mask is then carried to I_p by the points inside it, tracked from I_c to
+I_p with pyramidal Lucas-Kanade (forward-backward checked, a similarity fitted with RANSAC), and
+SAM2 runs once more on I_p, prompted with the carried mask's box and its innermost point, to take
+in the part the hand hid at I_c (the carried mask itself when SAM2 strays from it).
+
 Inputs are prepared here (OpenCV resize and ImageNet normalisation; boxes and points rescaled),
 because transformers' ``Sam2ImageProcessor`` needs torchvision. One actor holds both models:
 a batch runs the detector over all its frames, filters, then SAM2 over all of them.
@@ -34,14 +41,18 @@ MEAN, STD = np.asarray(IMAGENET_MEAN, np.float32), np.asarray(IMAGENET_STD, np.f
 
 @dataclass
 class GroundingItem:
-    """One I_p to segment: the frame (H, W, 3) uint8, the text prompt, and the hand prior in I_p's
-    pixels: the fingertips' centre (2,), the reach (pixels) and the hand's box (4,) or None."""
+    """One frame to segment: the frame (H, W, 3) uint8, the text prompt, and the hand prior in its
+    pixels: the fingertips' centre (2,), the reach (pixels) and the hand's box (4,) or None.
+    Segmenting I_c (``to_rgb`` set): ``to_rgb`` is I_p, where the mask is carried, and ``hand``
+    (H, W) bool the hand's pixels in I_c (never the object's)."""
 
     rgb: np.ndarray
     prompt: str
     tips_uv: np.ndarray
     reach_px: float
     hand_box: np.ndarray | None
+    to_rgb: np.ndarray | None = None
+    hand: np.ndarray | None = None
 
 
 @dataclass
@@ -53,6 +64,7 @@ class GroundingResult:
     box: np.ndarray | None = None
     score: float = 0.0
     why: str | None = None
+    carried: np.ndarray | None = None  # segmenting I_c: the mask carried to I_p, (H, W) bool
 
 
 def detector_prompt(category: str | None) -> str:
@@ -87,6 +99,37 @@ def pick_box(boxes: np.ndarray, scores: np.ndarray, item: GroundingItem, thresho
         return None, (f"no {item.prompt[:-2]!r} box near the hand's contact region "
                       f"({counted} of {len(boxes)} boxes above the score threshold)")
     return int(np.flatnonzero(ok)[np.argmax(scores[ok])]), ""
+
+
+def box_iou_masks(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two (H, W) bool masks."""
+    union = (a | b).sum()
+    return float((a & b).sum() / union) if union else 0.0
+
+
+def carry_mask(rgb_from: np.ndarray, rgb_to: np.ndarray, mask: np.ndarray, points: int = 200) -> np.ndarray | None:
+    """(H, W) bool ``mask`` of ``rgb_from`` -> where it lies in ``rgb_to`` (H, W, 3 uint8 each):
+    corners inside it tracked with pyramidal Lucas-Kanade, kept where the track back lands
+    within a pixel of its start, a similarity fitted with RANSAC (the identity for fewer than 6
+    tracks: a plain object shows few corners and, before contact, does not move). None for an
+    empty mask."""
+    if not mask.any():
+        return None
+    gray_a, gray_b = (cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in (rgb_from, rgb_to))
+    corners = cv2.goodFeaturesToTrack(gray_a, points, 0.01, 3, mask=mask.astype(np.uint8))
+    warp = np.eye(2, 3, dtype=np.float64)
+    if corners is not None and len(corners) >= 6:
+        lk = dict(winSize=(21, 21), maxLevel=3)
+        ahead, ok, _ = cv2.calcOpticalFlowPyrLK(gray_a, gray_b, corners, None, **lk)
+        back, ok_back, _ = cv2.calcOpticalFlowPyrLK(gray_b, gray_a, ahead, None, **lk)
+        good = (ok.ravel() == 1) & (ok_back.ravel() == 1) & (np.linalg.norm((back - corners)[:, 0], axis=1) < 1.0)
+        if good.sum() >= 6:
+            fitted, _ = cv2.estimateAffinePartial2D(corners[good], ahead[good], method=cv2.RANSAC,
+                                                    ransacReprojThreshold=2.0)
+            if fitted is not None:
+                warp = fitted
+    h, w = mask.shape
+    return cv2.warpAffine(mask.astype(np.uint8), warp, (w, h), flags=cv2.INTER_NEAREST).astype(bool)
 
 
 def hand_box(hand: Hand) -> np.ndarray:
@@ -126,16 +169,23 @@ class GroundedSam2Mask(ModelBackend):
         if at_c is None:
             raise Reject(f"grounded-sam2: no {record.hand_side} hand at the contact frame {record.contact_frame} "
                          "(the box prior needs the fingertips)")
+        tips = at_c.joints_uv[list(TIPS.values())].mean(axis=0)
+        reach = self.config.box_reach_palms * palm_px(at_c)
+        prompt = detector_prompt(record.object_category)
+        if self.config.segment_frame == "contact":
+            rgb_c = decode_rgb(record.rgb_c)
+            hand = (hand_mask(at_c.joints_uv, at_c.joints_cam, rgb_c.shape[:2], float(record.fx), FINGER_RADIUS_M, 2)
+                    if record.fx is not None else np.zeros(rgb_c.shape[:2], bool))
+            return [GroundingItem(rgb_c, prompt, tips, reach, hand_box(at_c), decode_rgb(record.rgb_p), hand)]
         at_p = hands.get(record.pre_contact_frame)
-        return [GroundingItem(decode_rgb(record.rgb_p), detector_prompt(record.object_category),
-                              at_c.joints_uv[list(TIPS.values())].mean(axis=0), self.config.box_reach_palms * palm_px(at_c),
-                              hand_box(at_p) if at_p is not None else None)]
+        return [GroundingItem(decode_rgb(record.rgb_p), prompt, tips, reach, hand_box(at_p) if at_p is not None else None)]
 
     def finish(self, record: DepthRecord, outputs: list[GroundingResult]) -> list[MaskRecord]:
         (out,) = outputs
         if out.why:
             raise Reject(f"grounded-sam2: {out.why}")
-        mask = cv2.resize(out.logits, (record.width, record.height), interpolation=cv2.INTER_LINEAR) > 0
+        mask = (out.carried if out.carried is not None else
+                cv2.resize(out.logits, (record.width, record.height), interpolation=cv2.INTER_LINEAR) > 0)
         at_p = hands_by_frame(record, record.hand_side).get(record.pre_contact_frame)
         if at_p is not None and record.fx is not None:  # the hand seen in I_p is never the object
             mask &= ~hand_mask(at_p.joints_uv, at_p.joints_cam, mask.shape, float(record.fx), FINGER_RADIUS_M, 2)
@@ -158,7 +208,37 @@ class GroundedSam2Mask(ModelBackend):
                 logits = self._segment([items[i] for i, _ in chosen], [b for _, b in chosen])
                 for (i, _), lg in zip(chosen, logits):
                     results[i].logits = lg
+                carry = [i for i, _ in chosen if items[i].to_rgb is not None]
+                if carry:
+                    self._carry([items[i] for i in carry], [results[i] for i in carry])
         return results
+
+    def _carry(self, items: list[GroundingItem], results: list[GroundingResult]) -> None:
+        """Masks of I_c -> I_p (``carried``): tracked there (:func:`carry_mask`), then SAM2 on I_p
+        prompted with the carried mask's box and innermost point; SAM2's mask where it agrees
+        with the carried one (IoU >= ``carry_iou``), else the carried mask."""
+        carried, prompts = [], []
+        for item, res in zip(items, results):
+            h, w = item.rgb.shape[:2]
+            mask_c = (cv2.resize(res.logits, (w, h), interpolation=cv2.INTER_LINEAR) > 0) & ~item.hand
+            moved = carry_mask(item.rgb, item.to_rgb, mask_c)
+            carried.append(moved)
+            if moved is None or not moved.any():
+                res.why = "SAM2's mask on the contact frame could not be carried to the pre-contact frame"
+                continue
+            ys, xs = np.nonzero(moved)
+            inner = cv2.distanceTransform(moved.astype(np.uint8), cv2.DIST_L2, 5)
+            y, x = np.unravel_index(int(np.argmax(inner)), inner.shape)
+            prompts.append((len(carried) - 1, GroundingItem(item.to_rgb, item.prompt, np.array([x, y], float), 0.0, None),
+                            np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)))
+        if prompts:
+            logits = self._segment([it for _, it, _ in prompts], [b for _, _, b in prompts])
+            for (k, it, _), lg in zip(prompts, logits):
+                h, w = it.rgb.shape[:2]
+                refined = cv2.resize(lg, (w, h), interpolation=cv2.INTER_LINEAR) > 0
+                agree = box_iou_masks(refined, carried[k]) >= self.config.carry_iou
+                results_k = results[k]
+                results_k.carried = refined if agree else carried[k]
 
     @staticmethod
     def _by_shape(items: list[GroundingItem]) -> dict[tuple, list[int]]:

@@ -61,7 +61,42 @@ def test_h2a_run_stops_before_any_work_naming_what_is_missing(capsys, tmp_path):
     code = main(["run", "--videos", str(tmp_path), "--out", str(out), "--executor", "serial",
                  "--set", "depth.backend=depth-anything", "--set", "mask.backend=grounded-sam2"])
     err = capsys.readouterr().err.strip()
-    assert code == 2 and len(err.splitlines()) == 1
-    assert "depth backend 'depth-anything': Depth Anything weights: set depth.model_dir" in err
-    assert "mask backend 'grounded-sam2': GroundingDINO weights: set mask.grounding_dino_dir" in err
+    lines = err.splitlines()
+    assert code == 2 and lines[0] == "h2a: error: 3 things missing for the configured models (h2a backends says where to get each):"
+    assert lines[1:] == ["  depth backend 'depth-anything': Depth Anything weights: set depth.model_dir",
+                         "  mask backend 'grounded-sam2': GroundingDINO weights: set mask.grounding_dino_dir",
+                         "  mask backend 'grounded-sam2': SAM2 weights: set mask.sam2_dir"]  # one line per missing piece
     assert not out.exists()  # nothing written, nothing started
+
+
+def test_the_paper_preset_names_every_model_and_what_it_lacks(capsys, tmp_path):
+    from human2afford.presets import PAPER_MODELS
+
+    assert main(["backends", "--preset", "paper"]) == 0
+    text = capsys.readouterr().out.split("the paper's models (--preset paper):")[1]
+    for m in PAPER_MODELS:
+        assert f"  {m.model} ({m.role}): " in text
+    assert "Metric3D v2 (metric depth of I_p): depth backend 'metric3d', missing: Metric3D: set depth.metric3d.onnx" in text
+    assert "SpaTracker (points of I_p followed to I_c): no backend yet; the preset uses CoTracker3" in text
+    assert "GMM (the contact point among the tracked points under the fingers): contact backend 'gmm', ready" in text
+    out = tmp_path / "out"
+    code = main(["run", "--preset", "paper", "--videos", str(tmp_path), "--out", str(out), "--executor", "serial"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and lines[0].startswith("h2a: error: 10 things missing") and len(lines) == 11
+    assert {ln.split(":")[0].strip() for ln in lines[1:]} == {
+        "depth backend 'metric3d'", "mask backend 'grounded-sam2'", "hand backend 'hamer'",
+        "track backend 'cotracker3'", "keyframes verifier 'vlm'"}
+    assert not out.exists()
+    assert main(["backends", "--preset", "nope"]) == 2
+    assert "unknown preset 'nope'; known: paper" in capsys.readouterr().err
+
+
+def test_the_preset_is_refined_by_config_and_set(tmp_path):
+    from human2afford.config import load_config
+
+    toml = tmp_path / "models.toml"
+    toml.write_text('[depth.metric3d]\nonnx = "/m/metric3d.onnx"\n[mask]\nbox_threshold = 0.4\n')
+    cfg = load_config(str(toml), ["mask.segment_frame=pre_contact"], preset="paper")
+    assert (cfg.depth.backend, cfg.depth.metric3d.onnx, cfg.mask.backend, cfg.mask.box_threshold) == (
+        "metric3d", "/m/metric3d.onnx", "grounded-sam2", 0.4)
+    assert cfg.mask.segment_frame == "pre_contact" and cfg.keyframes.vlm.task == "select"

@@ -158,7 +158,7 @@ def test_missing_endpoint_model_or_key_is_named_before_work(server, monkeypatch)
     monkeypatch.delenv("H2A_TEST_VLM_KEY", raising=False)
     cfg = load_config(None, ["keyframes.verifier=vlm", f"keyframes.vlm.endpoint={server.url!r}",
                              "keyframes.vlm.api_key_env=H2A_TEST_VLM_KEY"])
-    with pytest.raises(ConfigError, match="set keyframes.vlm.model.*H2A_TEST_VLM_KEY .the API key. is not set"):
+    with pytest.raises(ConfigError, match="(?s)set keyframes.vlm.model.*H2A_TEST_VLM_KEY .the API key. is not set"):
         check_backends(cfg, STAGES)
     dead = load_config(None, ["keyframes.verifier=vlm", "keyframes.vlm.endpoint='http://127.0.0.1:9/v1'",
                               "keyframes.vlm.model=x"])
