@@ -148,6 +148,20 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--long-frames", type=int, default=1800, help="the long clip of the RSS check (default 1800: 60 s)")
     bench.add_argument("--shard-size", type=int, default=4, help="clips per shard (default 4, as h2a run)")
 
+    paper = sub.add_parser("bench-paper", help="--preset paper on oracle stand-ins of its models (h2a synth clips): "
+                                               "the wiring of the whole pipeline, and its error budget")
+    paper.add_argument("--clips", type=int, default=40)
+    paper.add_argument("--seed", type=int, default=0)
+    paper.add_argument("--no-depth", action="store_true", help="the clips without sensor depth (monocular)")
+    paper.add_argument("--mix", choices=["kitchen", "simple"], default="kitchen", help="the h2a synth scenes (default kitchen)")
+    paper.add_argument("--error", dest="errors", action="append", default=[], metavar="KEY=VALUE",
+                       help="spoil a stand-in's answers (repeatable): depth_scale, depth_noise, mask_px, box_px, "
+                            "track_drift_px, track_noise_px, vlm_wrong, vlm_wrong_frames (docs/paper.md)")
+    paper.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                       help="override one pipeline config value (repeatable)")
+    paper.add_argument("--work", default="bench_paper", help="clips, stand-ins and runs go here (default bench_paper/; "
+                                                              "the clips are kept for the next call)")
+    paper.add_argument("--json", metavar="FILE", help="also write the figures here")
     demo = sub.add_parser("demo", help="synthesise clips, run the pipeline on them, render samples")
     demo.add_argument("--out", default="demo_out")
     demo.add_argument("--clips", type=int, default=6)
@@ -380,6 +394,38 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+BUDGET_FIGURES = ("yield", "precision", "uv_within_15px", "rot_err_deg_median", "finger_pair_acc", "mask_iou_median",
+                  "dz_median_m", "contact_frame_abs_err_median")
+
+
+def cmd_bench_paper(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from human2afford.config import apply_override
+    from human2afford.oracles import run_paper_bench
+    from human2afford.oracles.errors import OracleErrors
+
+    spoil: dict = {}
+    for e in args.errors:
+        apply_override(spoil, e)
+    try:
+        errors = OracleErrors(**spoil)
+    except ValueError as e:
+        raise UsageError(f"--error: {str(e).splitlines()[-2 if len(str(e).splitlines()) > 1 else 0].strip()}") from None
+    score = run_paper_bench(Path(args.work), args.clips, args.seed, not args.no_depth, errors, args.overrides,
+                            mix=args.mix)
+    changed = {k: v for k, v in errors.model_dump().items() if v != OracleErrors().model_dump()[k]}
+    print(f"--preset paper on oracle stand-ins: {args.clips} {args.mix} clips, {'no depth' if args.no_depth else 'sensor depth'}, "
+          f"errors: {', '.join(f'{k}={v}' for k, v in changed.items()) or 'none'}  ({score['seconds']:.0f} s)")
+    for key in BUDGET_FIGURES:
+        value, limit = score.get(key), score["thresholds"].get(key)
+        verdict = "" if limit is None else ("  PASS" if score["passed"][key] else "  FAIL") + f" ({limit[0]} {limit[1]})"
+        print(f"  {key:<30}{'-' if value is None else format(value, '.4g'):>10}{verdict}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({k: v for k, v in score.items() if k != "report"}, indent=1, default=str))
+    return 0
+
+
 def cmd_hands(args: argparse.Namespace) -> int:
     from human2afford.handpose import make_estimator
     from human2afford.handpose.cli import intrinsics_policy, load_hand_config, parse_intrinsics, run_hands
@@ -496,7 +542,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 COMMANDS = {"run": cmd_run, "synth": cmd_synth, "inspect": cmd_inspect, "score": cmd_score,
             "hands": cmd_hands, "export-mcap": cmd_export_mcap, "convert-droid": cmd_convert_droid,
             "train": cmd_train, "predict": cmd_predict, "evaluate": cmd_evaluate, "demo": cmd_demo,
-            "bench": cmd_bench}
+            "bench": cmd_bench, "bench-paper": cmd_bench_paper}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -206,8 +206,9 @@ class MaskConfig(StageConfig):
     hand_box_iou: float = Field(0.6, gt=0, le=1, description="grounded-sam2: a box overlapping the hand's own box more than this is the hand, not the object")
     detector_short_side: int = Field(800, ge=32, description="grounded-sam2: GroundingDINO input's shorter side (its processor's 800)")
     detector_max_side: int = Field(1333, ge=32, description="grounded-sam2: ... and longest side at most this")
+    trust_remote_code: bool = Field(False, description="grounded-sam2: load model directories that ship their own modelling code (config.json's auto_map: a lab's own variant, or the oracle stand-ins of h2a bench paper); runs that code")
     segment_frame: Literal["pre_contact", "contact"] = Field("pre_contact", description="grounded-sam2: segment I_p directly (the hand's prior projected into it), or I_c, where the hand's box says which object it holds, the mask then carried to I_p by tracked points and completed there by SAM2 (the paper's order)")
-    carry_iou: float = Field(0.5, ge=0, le=1, description="grounded-sam2, segment_frame=contact: SAM2's mask on I_p is kept when its IoU with the mask carried from I_c reaches this; else the carried mask")
+    carry_cover: float = Field(0.7, ge=0, le=1, description="grounded-sam2, segment_frame=contact: SAM2's mask on I_p is kept when it holds this fraction of the mask carried from I_c (and is at most 6 times its size: it adds what the hand hid there); else the carried mask")
 
 
 class HandConfig(StageConfig):

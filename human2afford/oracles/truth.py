@@ -22,7 +22,8 @@ import numpy as np
 from human2afford.media import iter_frames, to_metres
 
 THUMB = (40, 30)
-OCCLUSION_M = 0.015  # a point is hidden when the true depth at its pixel is this much nearer  # (w, h) of the thumbnails the frames are matched by
+OCCLUSION_M = 0.015
+REGION_PX = 12  # the contact region: discs of this radius around the contact point and the pair's tips  # a point is hidden when the true depth at its pixel is this much nearer  # (w, h) of the thumbnails the frames are matched by
 
 
 def thumbnail(rgb: np.ndarray) -> np.ndarray:
@@ -62,11 +63,6 @@ class ClipTruth:
         with np.load(self.folder / self.gt["object_masks"]) as z:
             return z["masks"].astype(bool)
 
-    @cached_property
-    def full_mask_area(self) -> float:
-        """The target's visible area before the hand came (frame 0), pixels."""
-        return float(self.masks[0].sum())
-
     def camera(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """(R_wc (3, 3), C (3,)) of the camera at ``frame`` in the nominal camera's frame (the
         identity for a still camera)."""
@@ -76,9 +72,23 @@ class ClipTruth:
         pose = poses[frame]
         return np.asarray(pose["R_wc"], float).reshape(3, 3), np.asarray(pose["C"], float)
 
-    def hand_free(self, frame: int, share: float = 0.97) -> bool:
-        """The target shows at least ``share`` of its area at frame 0 (nothing covers it)."""
-        return bool(self.masks[frame].sum() >= share * self.full_mask_area)
+    @cached_property
+    def contact_region(self) -> np.ndarray:
+        """(H, W) bool: discs of :data:`REGION_PX` around the true contact point and the grasping
+        pair's fingertips at contact, on the target as frame 0 shows it."""
+        h, w = self.masks.shape[1:]
+        region = np.zeros((h, w), np.uint8)
+        tips = self.gt.get("fingertips_uv_contact", {})
+        pair = self.gt.get("finger_pair", "thumb-index").split("-")
+        for u, v in [self.gt["contact_uv"], *(tips[f] for f in pair if f in tips)]:
+            cv2.circle(region, (int(round(u)), int(round(v))), REGION_PX, 1, -1)
+        return region.astype(bool) & self.masks[0]
+
+    def hand_free(self, frame: int, share: float = 0.95) -> bool:
+        """The target shows at least ``share`` of its contact region (:attr:`contact_region`) at
+        ``frame``: nothing covers where the fingers will close."""
+        region = self.contact_region
+        return bool((self.masks[frame] & region).sum() >= share * max(1, region.sum()))
 
     def box(self, frame: int) -> np.ndarray | None:
         """(x0, y0, x1, y1) pixels of the target's visible mask at ``frame``; None when hidden."""

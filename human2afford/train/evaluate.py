@@ -90,6 +90,7 @@ def evaluate(run_dir: str, data: list[str] | None = None, split: str = "test", w
     per = {m: [] for m in METHODS}
     details = []
     groups: dict[str, dict[str, list]] = {}
+    truth: dict[str, list] = {m: [] for m in (*METHODS, "curated_label")}  # against gt.json, where the clips have it
     t0 = time.perf_counter()
     for start in tqdm(range(0, len(refs), batch_size), disable=not progress, desc="evaluate"):
         idx = range(start, min(start + batch_size, len(refs)))
@@ -113,6 +114,12 @@ def evaluate(run_dir: str, data: list[str] | None = None, split: str = "test", w
                 detail[m] = {"uv": [round(float(x), 2) for x in uv]} | {k: round(v, 4) for k, v in res.items()}
                 for g in _groups(ref, gts):
                     groups.setdefault(g, {k: [] for k in METHODS})[m].append(res)
+            gt = (gts or {}).get(clip_stem(ref.meta["clip_uri"]))
+            if gt is not None and gt.get("contact_uv") and gt.get("contact_quat_wxyz"):
+                true_uv, true_r = np.asarray(gt["contact_uv"], np.float64), matrix_from_quat(np.asarray(gt["contact_quat_wxyz"]))
+                # the curated label itself is one more guess here: how far the dataset is from the truth
+                for m, (uv, r) in {**guesses, "curated_label": (gt_uv, gt_r)}.items():
+                    truth[m].append(M.point_metrics(uv, mask, true_uv, radius) | {"rot_err_deg": M.rotation_error(r, true_r)})
             details.append(detail)
     report = {"samples": len(refs), "model": M.summarise(per["model"]),
               "baselines": {"image_centre": M.summarise(per["image_centre"]),
@@ -124,6 +131,8 @@ def evaluate(run_dir: str, data: list[str] | None = None, split: str = "test", w
                                            "mask_centroid": M.summarise(v["mask_centroid"])}}
                          for g, v in sorted(groups.items())},
               "per_sample": details}
+    if truth["model"]:
+        report["truth"] = {"samples": len(truth["model"]), **{m: M.summarise(v) for m, v in truth.items()}}
     return report
 
 
@@ -135,6 +144,10 @@ def format_report(report: dict) -> str:
     out.append(line("model", report["model"]))
     for b, s in report["baselines"].items():
         out.append(line(b, s))
+    if "truth" in report:
+        out.append(f"-- against the clips' true contact points and rotations (gt.json; {report['truth']['samples']} samples)")
+        for m in (*METHODS, "curated_label"):
+            out.append(line(f"  {m}", report["truth"][m]))
     for g, v in report["groups"].items():
         out.append(f"-- {g} ({v['samples']} samples)")
         out.append(line("  model", v["model"]))

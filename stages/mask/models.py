@@ -101,10 +101,14 @@ def pick_box(boxes: np.ndarray, scores: np.ndarray, item: GroundingItem, thresho
     return int(np.flatnonzero(ok)[np.argmax(scores[ok])]), ""
 
 
-def box_iou_masks(a: np.ndarray, b: np.ndarray) -> float:
-    """IoU of two (H, W) bool masks."""
-    union = (a | b).sum()
-    return float((a & b).sum() / union) if union else 0.0
+GROWTH_MAX = 6.0  # SAM2's mask on I_p may be this many times the carried one (what the hand hid), no more
+
+
+def takes_in(refined: np.ndarray, carried: np.ndarray, cover: float) -> bool:
+    """``refined`` (H, W) bool holds at least ``cover`` of ``carried`` and is at most
+    :data:`GROWTH_MAX` times its size: the same object, with the part the hand hid at I_c."""
+    size = carried.sum()
+    return bool(size and (refined & carried).sum() >= cover * size and refined.sum() <= GROWTH_MAX * size)
 
 
 def carry_mask(rgb_from: np.ndarray, rgb_to: np.ndarray, mask: np.ndarray, points: int = 200) -> np.ndarray | None:
@@ -132,6 +136,13 @@ def carry_mask(rgb_from: np.ndarray, rgb_to: np.ndarray, mask: np.ndarray, point
     return cv2.warpAffine(mask.astype(np.uint8), warp, (w, h), flags=cv2.INTER_NEAREST).astype(bool)
 
 
+def sam_input_size(config) -> int:
+    """The square side SAM2 takes its image at: its prompt encoder's (transformers' Sam2Config), or
+    the config's own ``image_size``."""
+    prompt = getattr(config, "prompt_encoder_config", None)
+    return int(getattr(prompt, "image_size", None) or config.image_size)
+
+
 def hand_box(hand: Hand) -> np.ndarray:
     uv = hand.joints_uv
     return np.concatenate([uv.min(axis=0), uv.max(axis=0)])
@@ -154,13 +165,18 @@ class GroundedSam2Mask(ModelBackend):
 
     def load(self, device: str) -> None:
         import torch
-        from transformers import AutoTokenizer, GroundingDinoForObjectDetection, Sam2Model
+        from transformers import AutoModelForMaskGeneration, AutoModelForZeroShotObjectDetection, AutoTokenizer
+        from transformers.utils import logging as hf_logging
+
+        hf_logging.disable_progress_bar()  # the run has its own progress; a bar per actor would garble it
 
         self.torch, self.device = torch, device
-        self.detector = GroundingDinoForObjectDetection.from_pretrained(self.config.grounding_dino_dir).to(device).eval()
-        self.tokenizer = AutoTokenizer.from_pretrained(self.config.grounding_dino_dir)
-        self.sam = Sam2Model.from_pretrained(self.config.sam2_dir).to(device).eval()
-        self.sam_size = int(self.sam.config.prompt_encoder_config.image_size)
+        remote = self.config.trust_remote_code
+        self.detector = AutoModelForZeroShotObjectDetection.from_pretrained(
+            self.config.grounding_dino_dir, trust_remote_code=remote).to(device).eval()
+        self.tokenizer = AutoTokenizer.from_pretrained(self.config.grounding_dino_dir, trust_remote_code=remote)
+        self.sam = AutoModelForMaskGeneration.from_pretrained(self.config.sam2_dir, trust_remote_code=remote).to(device).eval()
+        self.sam_size = sam_input_size(self.sam.config)
 
     # --- per record -----------------------------------------------------------------------
     def prepare(self, record: DepthRecord) -> list[GroundingItem]:
@@ -215,8 +231,8 @@ class GroundedSam2Mask(ModelBackend):
 
     def _carry(self, items: list[GroundingItem], results: list[GroundingResult]) -> None:
         """Masks of I_c -> I_p (``carried``): tracked there (:func:`carry_mask`), then SAM2 on I_p
-        prompted with the carried mask's box and innermost point; SAM2's mask where it agrees
-        with the carried one (IoU >= ``carry_iou``), else the carried mask."""
+        prompted with the carried mask's box and innermost point; SAM2's mask where it takes in
+        the carried one (:func:`takes_in`), else the carried mask."""
         carried, prompts = [], []
         for item, res in zip(items, results):
             h, w = item.rgb.shape[:2]
@@ -236,9 +252,7 @@ class GroundedSam2Mask(ModelBackend):
             for (k, it, _), lg in zip(prompts, logits):
                 h, w = it.rgb.shape[:2]
                 refined = cv2.resize(lg, (w, h), interpolation=cv2.INTER_LINEAR) > 0
-                agree = box_iou_masks(refined, carried[k]) >= self.config.carry_iou
-                results_k = results[k]
-                results_k.carried = refined if agree else carried[k]
+                results[k].carried = refined if takes_in(refined, carried[k], self.config.carry_cover) else carried[k]
 
     @staticmethod
     def _by_shape(items: list[GroundingItem]) -> dict[tuple, list[int]]:

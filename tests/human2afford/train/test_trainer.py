@@ -114,6 +114,11 @@ def test_cli_train_evaluate_predict(serial_run, synth_clips, tmp_path, capsys):
         assert set(block) >= {"sr", "nss", "dtm", "rot_err_deg_median"}
         assert 0 <= block["sr"] <= 1 and 0 <= block["dtm"] <= 1
     assert any(g.startswith("functional_part=") for g in report["groups"])
+    # against the truth too: the curated labels of these clean clips sit on it (a few px, a degree)
+    truth = report["truth"]
+    assert truth["samples"] == report["samples"] and set(truth) >= {"model", "image_centre", "curated_label"}
+    assert truth["curated_label"]["sr"] == 1.0 and truth["curated_label"]["rot_err_deg_median"] < 3.0
+    assert truth["image_centre"]["rot_err_deg_median"] > truth["curated_label"]["rot_err_deg_median"]
     assert main(["evaluate", "--data", str(out), "--ckpt", str(run), "--split", "test", "--where",
                  "source = 'nobody'"]) == 2
 
