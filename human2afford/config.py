@@ -239,8 +239,19 @@ class CoTrackerConfig(_Strict):
     window_overlap: int = Field(8, ge=1, description="offline: frames two neighbouring windows share (a point is re-queried at its last visible frame among them)")
 
 
+class SpaTrackerConfig(_Strict):
+    """SpaTracker (github.com/henry123-boy/SpaTracker) for the ``spatracker`` track backend: a local
+    clone (its ``models.spatracker.predictor.SpaTrackerPredictor``) and the user's checkpoint."""
+
+    repo_dir: str | None = Field(None, description="a local clone of henry123-boy/SpaTracker with its requirements installed (it goes on sys.path)")
+    checkpoint: str | None = Field(None, description="its weights, spaT_final.pth (from the repo's README)")
+    interp_shape: list[int] = Field([384, 512], min_length=2, max_length=2, description="the (height, width) the predictor resizes the frames to (its demo's)")
+    seq_length: int = Field(12, ge=4, description="the model's window (8, 12 or 16, its demo's choices)")
+
+
 class TrackConfig(StageConfig):
     cotracker: CoTrackerConfig = Field(default_factory=CoTrackerConfig, description="cotracker3 backend: the hub clone, checkpoint and windows")
+    spatracker: SpaTrackerConfig = Field(default_factory=SpaTrackerConfig, description="spatracker backend: the clone, checkpoint and window")
     num_points: int = Field(300, ge=8)
     win_px: int = Field(21, ge=5)
     pyramid_levels: int = Field(3, ge=0)

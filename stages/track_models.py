@@ -22,12 +22,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from human2afford.config import CoTrackerConfig, TrackConfig
-from human2afford.media import decode_mask
+from human2afford.config import CoTrackerConfig, SpaTrackerConfig, TrackConfig
+from human2afford.media import decode_depth, decode_mask
 from schemas import PoseRecord, TrackRecord
 from stages.base import Reject
-from stages.common import hands_by_frame, iter_rgb_frames
-from stages.models import ModelBackend, hub_missing, load_hub_model, missing_path
+from stages.common import hands_by_frame, iter_depth_frames, iter_rgb_frames
+from stages.models import ModelBackend, hub_missing, load_hub_model, missing_packages, missing_path
 from stages.track import REGISTRY, sample_with_the_grasp
 
 
@@ -172,3 +172,91 @@ class CoTracker3Track(ModelBackend):
         tr = tracks.float().cpu().numpy()[:, :t]
         vis = visible.cpu().numpy().reshape(tr.shape[:3])
         return tr, vis.astype(bool)
+
+
+SPATRACKER_PREDICTOR = "models/spatracker/predictor.py"
+# requirements.txt names whose import name differs
+IMPORT_NAMES = {"opencv-python": "cv2", "opencv-python-headless": "cv2", "scikit-image": "skimage",
+                "scikit-learn": "sklearn", "flow-vis": "flow_vis", "pillow": "PIL"}
+
+
+def clone_requirements_missing(repo_dir: str | None) -> list[str]:
+    """The packages the clone's requirements.txt names that are not installed (by import name)."""
+    if not repo_dir:
+        return []
+    path = Path(repo_dir).expanduser() / "requirements.txt"
+    if not path.exists():
+        return []
+    names = []
+    for line in path.read_text().splitlines():
+        name = line.split("#")[0].strip().split(";")[0]
+        for sep in ("==", ">=", "<=", "~=", ">", "<", "["):
+            name = name.split(sep)[0]
+        if name:
+            names.append(IMPORT_NAMES.get(name.lower(), name.lower().replace("-", "_")))
+    return missing_packages(*dict.fromkeys(names))
+
+
+@REGISTRY.register("spatracker")
+class SpaTrackerTrack(CoTracker3Track):
+    """Object points of I_p followed to I_c by SpaTracker (3-D tracking with the frames' depth);
+    one model item per record, run one at a time (its predictor takes a batch of one)."""
+
+    needs = ("a clone of github.com/henry123-boy/SpaTracker with its requirements.txt installed, in "
+             "track.spatracker.repo_dir, and its checkpoint spaT_final.pth (the Google Drive folder its README links) in "
+             "track.spatracker.checkpoint")
+
+    @property
+    def spa(self) -> SpaTrackerConfig:
+        return self.config.spatracker
+
+    @property
+    def source(self) -> str:
+        return f"{self.name}:{Path(self.spa.checkpoint).stem}" if self.spa.checkpoint else self.name
+
+    def requirements(self) -> list[str]:
+        return (clone_requirements_missing(self.spa.repo_dir)
+                + missing_path(self.spa.repo_dir, "SpaTracker clone (github.com/henry123-boy/SpaTracker)",
+                               "track.spatracker.repo_dir", SPATRACKER_PREDICTOR)
+                + missing_path(self.spa.checkpoint, "SpaTracker checkpoint", "track.spatracker.checkpoint"))
+
+    def load(self, device: str) -> None:
+        import sys
+
+        import torch
+
+        clone = str(Path(self.spa.repo_dir).expanduser().resolve())
+        if clone not in sys.path:
+            sys.path.insert(0, clone)  # its code imports itself as the top-level package ``models``
+        from models.spatracker.predictor import SpaTrackerPredictor
+
+        self.torch, self.device = torch, device
+        self.predictor = SpaTrackerPredictor(checkpoint=str(Path(self.spa.checkpoint).expanduser()),
+                                             interp_shape=tuple(self.spa.interp_shape),
+                                             seq_length=self.spa.seq_length).to(device).eval()
+
+    def prepare(self, record: PoseRecord) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """[(frames I_p..I_c (T, H, W, 3) uint8, object points of I_p (N, 2), depth (T, H, W) metres)]."""
+        ((video, start),) = super().prepare(record)
+        return [(video, start, self._depths(record, len(video)))]
+
+    def _depths(self, record: PoseRecord, frames: int) -> np.ndarray:
+        p = record.pre_contact_frame
+        if record.depth_uri:
+            return np.stack([d for _, d in iter_depth_frames(self.context, record, range(p, p + frames))])
+        if record.depth_p is None or record.depth_c is None:
+            raise Reject("spatracker: no depth of I_p and I_c (it tracks in 3-D; set a depth backend)")
+        at_p, at_c = decode_depth(record.depth_p), decode_depth(record.depth_c)
+        return np.stack([at_p if t < frames / 2 else at_c for t in range(frames)])
+
+    def batch_infer(self, items: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, ...]]:
+        torch, out = self.torch, []
+        for video, start, depth in items:
+            queries = np.concatenate([np.zeros((len(start), 1), np.float32), start], axis=1)[None]
+            with torch.inference_mode():
+                tracks, visible, _first = self.predictor(
+                    self._video_tensor(video[None]), video_depth=torch.from_numpy(depth[:, None]).float().to(self.device),
+                    queries=torch.from_numpy(queries).to(self.device), wind_length=self.spa.seq_length)
+            tr, vis = self._numpy(tracks[..., :2], visible, len(video))
+            out.append((start, tr[0, -1].astype(np.float32), vis[0, -1]))
+        return out

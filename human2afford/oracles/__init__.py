@@ -1,7 +1,8 @@
 """Oracle stand-ins for the paper's models, and the run of ``--preset paper`` on them.
 
 Each stand-in is loaded by its backend exactly as the real model is (``metric3d.py``: a torch.hub
-clone and checkpoint; ``cotracker.py``: likewise; ``grounding.py``: transformers directories with
+clone and checkpoint; ``cotracker.py``: likewise; ``spatracker.py``: a clone with its predictor
+module; ``grounding.py``: transformers directories with
 their modelling code; ``vlm.py``: an OpenAI-compatible server), receives what the real model
 receives, and answers from the synthetic clip's truth (``truth.py``), spoiled as ``errors.py``
 says. With no errors, ``--preset paper`` on them must reach the annotated path's figures: that
@@ -27,14 +28,16 @@ from human2afford.oracles.errors import OracleErrors
 def oracle_overrides(work: Path, truth_dir: Path, errors: OracleErrors, vlm_url: str) -> list[str]:
     """The ``--set`` lines that point ``--preset paper`` at stand-ins (written under ``work``)
     answering from the clips in ``truth_dir``."""
-    from human2afford.oracles import cotracker, grounding, metric3d
+    from human2afford.oracles import cotracker, grounding, metric3d, spatracker
 
     spoil = errors.model_dump()
     m3d_dir, m3d_ckpt = metric3d.write_clone(work / "metric3d", truth_dir, spoil)
     co_dir, co_ckpt = cotracker.write_clone(work / "co-tracker", truth_dir, spoil)
     gd_dir, sam_dir = grounding.write_models(work / "grounded-sam2", truth_dir, spoil)
+    spa_dir, spa_ckpt = spatracker.write_clone(work / "SpaTracker", truth_dir, spoil)
     return [f"depth.metric3d.repo_dir={json.dumps(str(m3d_dir))}", f"depth.metric3d.checkpoint={json.dumps(str(m3d_ckpt))}",
             f"track.cotracker.repo_dir={json.dumps(str(co_dir))}", f"track.cotracker.checkpoint={json.dumps(str(co_ckpt))}",
+            f"track.spatracker.repo_dir={json.dumps(str(spa_dir))}", f"track.spatracker.checkpoint={json.dumps(str(spa_ckpt))}",
             f"mask.grounding_dino_dir={json.dumps(str(gd_dir))}", f"mask.sam2_dir={json.dumps(str(sam_dir))}",
             "mask.trust_remote_code=true", f"keyframes.vlm.endpoint={json.dumps(vlm_url)}",
             "keyframes.vlm.model=oracle", f"keyframes.vlm.cache_dir={json.dumps(str(work / 'vlm-cache'))}",

@@ -51,6 +51,6 @@ PAPER_MODELS = (
     PaperModel("GroundingDINO + SAM2", "the object in I_c by the hand-box prior, projected to I_p", "mask",
                "grounded-sam2"),
     PaperModel("HaMeR", "the hand mesh (MANO) at I_c", "hand", "hamer"),
-    PaperModel("SpaTracker", "points of I_p followed to I_c", "track", None, "CoTracker3 (cotracker3)"),
+    PaperModel("SpaTracker", "points of I_p followed to I_c", "track", "spatracker"),
     PaperModel("GMM", "the contact point among the tracked points under the fingers", "contact", "gmm"),
 )

@@ -77,7 +77,8 @@ def test_the_paper_preset_names_every_model_and_what_it_lacks(capsys, tmp_path):
     for m in PAPER_MODELS:
         assert f"  {m.model} ({m.role}): " in text
     assert "Metric3D v2 (metric depth of I_p): depth backend 'metric3d', missing: Metric3D: set depth.metric3d.onnx" in text
-    assert "SpaTracker (points of I_p followed to I_c): no backend yet; the preset uses CoTracker3" in text
+    assert "SpaTracker (points of I_p followed to I_c): track backend 'spatracker', missing: SpaTracker clone" in text
+    assert "100DOH hand-object detector (per-frame hand boxes and contact states): no backend yet" in text
     assert "GMM (the contact point among the tracked points under the fingers): contact backend 'gmm', ready" in text
     out = tmp_path / "out"
     code = main(["run", "--preset", "paper", "--videos", str(tmp_path), "--out", str(out), "--executor", "serial"])
@@ -85,7 +86,7 @@ def test_the_paper_preset_names_every_model_and_what_it_lacks(capsys, tmp_path):
     assert code == 2 and lines[0].startswith("h2a: error: 10 things missing") and len(lines) == 11
     assert {ln.split(":")[0].strip() for ln in lines[1:]} == {
         "depth backend 'metric3d'", "mask backend 'grounded-sam2'", "hand backend 'hamer'",
-        "track backend 'cotracker3'", "keyframes verifier 'vlm'"}
+        "track backend 'spatracker'", "keyframes verifier 'vlm'"}
     assert not out.exists()
     assert main(["backends", "--preset", "nope"]) == 2
     assert "unknown preset 'nope'; known: paper" in capsys.readouterr().err

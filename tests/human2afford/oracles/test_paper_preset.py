@@ -30,7 +30,13 @@ def test_the_paper_preset_on_its_oracles_reaches_the_annotated_figures(work):
     assert score["mask_iou_median"] >= 0.85 and score["dz_median_m"] <= 0.01
     assert score["contact_frame_abs_err_median"] <= 1
     assert score["vlm_requests"] >= score["samples"]  # the VLM picked the frames of every sample
-    assert _sources(score) == {("metric3d-v2-vit-small", "grounded-sam2", "cotracker3:cotracker3_offline", "sidecar")}
+    assert _sources(score) == {("metric3d-v2-vit-small", "grounded-sam2", "spatracker:spaT_oracle", "sidecar")}
+
+
+def test_cotracker3_serves_the_preset_too(work):
+    score = run_paper_bench(work, CLIPS, SEED, True, OracleErrors(), ["track.backend=cotracker3"], mix="simple")
+    assert score["clips_with_samples"] >= CLIPS - 1 and score["uv_within_15px"] == 1.0
+    assert {s[2] for s in _sources(score)} == {"cotracker3:cotracker3_offline"}
 
 
 def test_without_sensor_depth_too(work):
