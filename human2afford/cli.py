@@ -96,6 +96,11 @@ def _parser() -> argparse.ArgumentParser:
     inspect.add_argument("--json", action="store_true", help="machine-readable output")
     inspect.add_argument("--s3-endpoint")
 
+    status = sub.add_parser("status", help="what the run writing OUT is doing and has done (local or s3://, while it runs)")
+    status.add_argument("out", help="the run's --out directory")
+    status.add_argument("--json", action="store_true", help="machine-readable output")
+    status.add_argument("--s3-endpoint")
+    status.add_argument("--stale-s", type=float, default=60.0, help="a writer silent this long counts as gone (run.lease_stale_s)")
     score = sub.add_parser("score", help="score a run's dataset against the clips' gt.json or by-eye labels")
     score.add_argument("out", help="the run's --out directory")
     truth = score.add_mutually_exclusive_group(required=True)
@@ -283,6 +288,15 @@ def cmd_synth(args: argparse.Namespace) -> int:
                      joint_noise=args.joint_noise, depth=not args.no_depth, fmt=args.fmt,
                      mcap_color=args.mcap_color, mcap_depth=args.mcap_depth, mix=args.mix)
     print(f"wrote {len(paths)} clips to {args.out} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from human2afford.status import format_status, run_status
+    from human2afford.storage import Storage, StorageOptions
+
+    status = run_status(Storage(StorageOptions(s3_endpoint=args.s3_endpoint)), args.out, args.stale_s)
+    print(json.dumps(status, indent=1) if args.json else format_status(status))
     return 0
 
 
@@ -542,7 +556,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 COMMANDS = {"run": cmd_run, "synth": cmd_synth, "inspect": cmd_inspect, "score": cmd_score,
             "hands": cmd_hands, "export-mcap": cmd_export_mcap, "convert-droid": cmd_convert_droid,
             "train": cmd_train, "predict": cmd_predict, "evaluate": cmd_evaluate, "demo": cmd_demo,
-            "bench": cmd_bench, "bench-paper": cmd_bench_paper}
+            "bench": cmd_bench, "bench-paper": cmd_bench_paper, "status": cmd_status}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -366,6 +366,8 @@ class RunConfig(_Strict):
 
     executor: Literal["ray", "serial"] = "ray"
     num_workers: int | None = Field(None, ge=1, description="Ray CPUs to start locally (default: all)")
+    lease_stale_s: float = Field(60.0, gt=0, description="one writer per output: a run holds OUT/_lease.json, its heartbeat rewritten every quarter of this; a second run refuses, naming the holder, until the holder is gone (its process no longer exists on this host) or silent this long")
+    lease_settle_s: float = Field(1.0, ge=0, description="taking the lease: a run writes it, waits this long and reads it back; only the run whose lease is there goes on (two runs started at once)")
     ray_address: str | None = None
     shard_size: int = Field(4, ge=1, description="at most this many clips per shard (one Ray task per stage and shard)")
     shard_bytes: int | None = Field(64 * 2**20, ge=1, description="and at most this many bytes of input clips per shard (a larger clip is a shard alone): shards sized by work; None: by count only")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import sys
 import time
 
@@ -15,6 +16,7 @@ from human2afford.inputs import list_clips
 from human2afford.report import build_report
 from human2afford.storage import Storage, StorageOptions, is_s3, join
 from manifests import ManifestStore, ShardEntry
+from manifests.lease import Lease, LeaseHeld
 from stages.models import check_backends
 from workers import make_executor
 from workers.pools import Pools, start_pools
@@ -37,25 +39,75 @@ def run_pipeline(cfg: PipelineConfig, videos: str, out: str) -> dict:
     except FileNotFoundError as e:
         raise ConfigError(str(e)) from None
     plan = make_plan(cfg, refs, out, videos, options)
-    storage.write_bytes(join(out, "config.json"), json.dumps({
-        "config_hash": cfg.config_hash(), "stage_keys": plan.keys,
-        "config": cfg.model_dump(mode="json", exclude={"run"})}, indent=1).encode())
-    manifest = ManifestStore(out, storage, FINAL_STAGE)
-    entries, jobs_run = execute_remaining(plan, manifest, cfg)
-    manifest.finalize(entries, {"videos": videos, "config_hash": cfg.config_hash(), "stage_keys": plan.keys,
-                                "clips": [r.clip_uri for r in plan.clip_refs]})
-    report = build_report(plan, entries, storage, wall_seconds=time.time() - started, jobs_run=jobs_run)
-    storage.write_bytes(join(out, "report.json"), json.dumps(report, indent=1).encode())
-    return report
+    try:
+        lease = Lease(storage, out, cfg.run.lease_stale_s, cfg.run.lease_settle_s).acquire()
+    except LeaseHeld as e:
+        raise ConfigError(str(e)) from None
+    try:
+        if lease.took_over is not None:
+            print(f"h2a: took over the output from a run that is gone ({lease.took_over.describe(time.time())})",
+                  file=sys.stderr)
+        storage.write_bytes(join(out, "config.json"), json.dumps({
+            "config_hash": cfg.config_hash(), "stage_keys": plan.keys,
+            "config": cfg.model_dump(mode="json", exclude={"run"})}, indent=1).encode())
+        manifest = ManifestStore(out, storage, FINAL_STAGE)
+        progress = Progress(manifest, plan, lease, videos)
+        entries, jobs_run = execute_remaining(plan, manifest, cfg, progress)
+        manifest.finalize(entries, {"videos": videos, "config_hash": cfg.config_hash(), "stage_keys": plan.keys,
+                                    "clips": [r.clip_uri for r in plan.clip_refs]})
+        report = build_report(plan, entries, storage, wall_seconds=time.time() - started, jobs_run=jobs_run)
+        storage.write_bytes(join(out, "report.json"), json.dumps(report, indent=1).encode())
+        progress.finished(report)
+        return report
+    finally:
+        lease.release()
 
 
-def execute_remaining(plan: Plan, manifest: ManifestStore, cfg: PipelineConfig) -> tuple[list[ShardEntry], int]:
+class Progress:
+    """``manifests/progress.json``: what the run holding the lease is doing (``h2a status`` reads
+    it, with the markers and the report): its holder, the plan's size, the shards done, the last
+    update. Rewritten (atomically) at most every ``every_s`` seconds and at the end."""
+
+    def __init__(self, manifest: ManifestStore, plan: Plan, lease: Lease, videos: str, every_s: float = 2.0):
+        self.manifest, self.every_s = manifest, every_s
+        self.state = {"videos": videos, "host": socket.gethostname(), "pid": os.getpid(), "started": lease.started,
+                      "clips_total": len(plan.clip_refs), "shards_total": len(plan.chains),
+                      "stage_keys": plan.keys, "final_stage": plan.final_stage,
+                      "shards_done_before": 0, "shards_done": 0, "running": True, "updated": time.time()}
+        self._written = 0.0
+
+    def resumed(self, shards: int) -> None:
+        """``shards`` of the plan were complete before this run."""
+        self.state.update(shards_done_before=shards, shards_done=shards)
+        self._write(force=True)
+
+    def shard_done(self) -> None:
+        self.state["shards_done"] += 1
+        self._write()
+
+    def finished(self, report: dict) -> None:
+        self.state.update(running=False, samples=report["samples"], finished=time.time())
+        self._write(force=True)
+
+    def _write(self, force: bool = False) -> None:
+        now = time.time()
+        if not force and now - self._written < self.every_s:
+            return
+        self.state["updated"] = now
+        self._written = now
+        self.manifest.storage.write_bytes(self.manifest.progress_uri(), json.dumps(self.state, indent=1).encode())
+
+
+def execute_remaining(plan: Plan, manifest: ManifestStore, cfg: PipelineConfig,
+                      progress: "Progress | None" = None) -> tuple[list[ShardEntry], int]:
     """Run the jobs of ``plan`` the manifests do not have yet (an executor only when there are
     any); returns the markers of every complete job of the plan, in plan order, and how many
     jobs this call ran."""
     done = manifest.completed(plan.job_ids())
     found = len(done)
     todo = plan.remaining(done)
+    if progress is not None:
+        progress.resumed(len(plan.chains) - len(todo.chains))
     if todo.chains:
         executor = make_executor(cfg.run)
         pools = Pools()
@@ -63,7 +115,12 @@ def execute_remaining(plan: Plan, manifest: ManifestStore, cfg: PipelineConfig) 
         try:
             pools = start_pools(cfg, plan.keys, [STAGE_BY_NAME[n] for n in plan.stages])  # each loads its model before any shard starts
             with tqdm(total=len(todo.chains), desc="shards", unit="shard", disable=not show) as bar:
-                done.update((e.job, e) for e in executor.execute(todo, bar.update))
+                def shard_done() -> None:
+                    bar.update()
+                    if progress is not None:
+                        progress.shard_done()
+
+                done.update((e.job, e) for e in executor.execute(todo, shard_done))
         finally:
             pools.close()
             executor.close()

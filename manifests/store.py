@@ -160,6 +160,27 @@ class ManifestStore:
     def run_index_uri(self) -> str:
         return join(self.out, "manifests", "run.json")
 
+    def progress_uri(self) -> str:
+        """What the run now writing this output is doing (``human2afford/pipeline.Progress``)."""
+        return join(self.out, "manifests", "progress.json")
+
+    def read_progress(self) -> dict | None:
+        try:
+            return json.loads(self.storage.read_bytes(self.progress_uri()))
+        except (OSError, ValueError):
+            return None
+
+    def markers(self) -> list[ShardEntry]:
+        """Every readable completion marker under ``manifests/`` (of this plan or an earlier one)."""
+        entries = []
+        for uri in self.storage.list_files(join(self.out, "manifests"), suffix=".json"):
+            if uri.endswith(("/run.json", "/progress.json")):
+                continue
+            entry = self._read_marker(uri)
+            if entry is not None:
+                entries.append(entry)
+        return entries
+
     def read_run_index(self) -> dict | None:
         uri = self.run_index_uri()
         return json.loads(self.storage.read_bytes(uri)) if self.storage.exists(uri) else None
