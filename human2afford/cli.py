@@ -67,6 +67,10 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run (or resume) the pipeline")
     run.add_argument("--videos", required=True, help="directory or s3://bucket/prefix of clips (videos, .mcap recordings, folders of numbered frames)")
     run.add_argument("--out", required=True, help="output directory or s3://bucket/prefix")
+    run.add_argument("--watch", action="store_true", help="keep running: list the input again every --poll and curate "
+                                                           "the new clips (SIGTERM or Ctrl-C: finish the shard in hand, exit)")
+    run.add_argument("--poll", type=_seconds, default=30.0, metavar="SECONDS", help="--watch: seconds between listings "
+                                                                                   "(default 30; 30s, 2m also work)")
     _add_run_options(run)
 
     synth = sub.add_parser("synth", help="write synthetic clips with ground truth")
@@ -248,10 +252,35 @@ def _load_cfg(args: argparse.Namespace):
                        progress=False if args.no_progress else None)
 
 
+def _seconds(text: str) -> float:
+    units = {"s": 1, "m": 60, "h": 3600}
+    try:
+        return float(text[:-1]) * units[text[-1]] if text and text[-1] in units else float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a duration (30, 30s, 2m)") from None
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    import signal
+
+    from human2afford.watch import Watcher
+
+    watcher = Watcher(_load_cfg(args), args.videos, args.out, args.poll)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: watcher.stop())
+    print(f"h2a: watching {args.videos} every {args.poll:g} s (SIGTERM or Ctrl-C to stop)", file=sys.stderr)
+    report = watcher.run()
+    if report is not None:
+        print(f"stopped after {watcher.batches} batch(es): {report['samples']} samples from {report['clips_total']} clips")
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from human2afford.pipeline import run_pipeline
     from human2afford.report import format_funnel
 
+    if args.watch:
+        return cmd_watch(args)
     report = run_pipeline(_load_cfg(args), args.videos, args.out)
     print(format_funnel(report))
     print(f"dataset: {args.out.rstrip('/')}/dataset/  report: {args.out.rstrip('/')}/report.json")

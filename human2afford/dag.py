@@ -132,9 +132,12 @@ class Plan:
 
 
 def make_plan(cfg: PipelineConfig, refs: list[ClipRef], out_uri: str, input_root: str,
-              storage: StorageOptions, stages: tuple[type[Stage], ...] = STAGES) -> Plan:
+              storage: StorageOptions, stages: tuple[type[Stage], ...] = STAGES,
+              shards: list[Shard] | None = None) -> Plan:
+    """The jobs of every stage for every shard; ``shards`` given (``h2a run --watch``: the shards
+    of earlier batches as they were, then the new clips'), ``refs`` are not regrouped."""
     keys = stage_keys(cfg, stages)
-    shards = make_shards(refs, cfg.run.shard_size, cfg.run.shard_bytes)
+    shards = shards if shards is not None else make_shards(refs, cfg.run.shard_size, cfg.run.shard_bytes)
     plan = Plan(out_uri, input_root, keys, shards, stages=tuple(s.name for s in stages))
     for shard in plan.shards:
         chain, upstream = [], None

@@ -6,6 +6,7 @@ import json
 import os
 import socket
 import sys
+import threading
 import time
 
 from tqdm import tqdm
@@ -63,27 +64,74 @@ def run_pipeline(cfg: PipelineConfig, videos: str, out: str) -> dict:
         lease.release()
 
 
+def _on_shard(bar, progress: "Progress | None"):
+    def shard_done() -> None:
+        bar.update()
+        if progress is not None:
+            progress.shard_done()
+    return shard_done
+
+
+class StopRequested(Exception):
+    """Raised between shards once a stop was asked for (``--watch``: SIGTERM, Ctrl-C)."""
+
+
+class Runtime:
+    """An executor and the model pools, started on first use and kept until :meth:`close`: a
+    long-lived run (``--watch``) pays for them once, not per batch."""
+
+    def __init__(self, cfg: PipelineConfig, plan: Plan):
+        self.cfg, self.plan = cfg, plan
+        self._executor = None
+        self.pools = Pools()
+
+    def executor(self):
+        if self._executor is None:
+            self._executor = make_executor(self.cfg.run)
+            self.pools = start_pools(self.cfg, self.plan.keys, [STAGE_BY_NAME[n] for n in self.plan.stages])
+        return self._executor
+
+    def close(self) -> None:
+        self.pools.close()
+        if self._executor is not None:
+            self._executor.close()
+
+
 class Progress:
     """``manifests/progress.json``: what the run holding the lease is doing (``h2a status`` reads
     it, with the markers and the report): its holder, the plan's size, the shards done, the last
     update. Rewritten (atomically) at most every ``every_s`` seconds and at the end."""
 
-    def __init__(self, manifest: ManifestStore, plan: Plan, lease: Lease, videos: str, every_s: float = 2.0):
-        self.manifest, self.every_s = manifest, every_s
+    def __init__(self, manifest: ManifestStore, plan: Plan, lease: Lease, videos: str, every_s: float = 2.0,
+                 stop: threading.Event | None = None):
+        self.manifest, self.every_s, self.stop = manifest, every_s, stop
         self.state = {"videos": videos, "host": socket.gethostname(), "pid": os.getpid(), "started": lease.started,
                       "clips_total": len(plan.clip_refs), "shards_total": len(plan.chains),
                       "stage_keys": plan.keys, "final_stage": plan.final_stage,
                       "shards_done_before": 0, "shards_done": 0, "running": True, "updated": time.time()}
         self._written = 0.0
+        self._first = True
 
-    def resumed(self, shards: int) -> None:
-        """``shards`` of the plan were complete before this run."""
-        self.state.update(shards_done_before=shards, shards_done=shards)
+    def resumed(self, shards: int, plan: Plan | None = None) -> None:
+        """``shards`` of ``plan`` (the run's, or a new batch's: ``--watch``) are complete already."""
+        if plan is not None:
+            self.state.update(clips_total=len(plan.clip_refs), shards_total=len(plan.chains))
+        if self._first:  # what was done before this process started
+            self.state.update(shards_done_before=shards)
+            self._first = False
+        self.state.update(shards_done=shards)
         self._write(force=True)
 
+    def batch(self, number: int) -> None:
+        """``--watch``: a new batch begins (the run goes on)."""
+        self.state.update(batches=number, running=True)
+
     def shard_done(self) -> None:
+        """One more shard is complete; raises :class:`StopRequested` when a stop was asked for."""
         self.state["shards_done"] += 1
         self._write()
+        if self.stop is not None and self.stop.is_set():
+            raise StopRequested
 
     def finished(self, report: dict) -> None:
         self.state.update(running=False, samples=report["samples"], finished=time.time())
@@ -99,28 +147,28 @@ class Progress:
 
 
 def execute_remaining(plan: Plan, manifest: ManifestStore, cfg: PipelineConfig,
-                      progress: "Progress | None" = None) -> tuple[list[ShardEntry], int]:
+                      progress: "Progress | None" = None, runtime: "Runtime | None" = None
+                      ) -> tuple[list[ShardEntry], int]:
     """Run the jobs of ``plan`` the manifests do not have yet (an executor only when there are
     any); returns the markers of every complete job of the plan, in plan order, and how many
-    jobs this call ran."""
+    jobs this call ran. ``runtime``: an executor and pools kept across calls (``--watch``)."""
     done = manifest.completed(plan.job_ids())
     found = len(done)
     todo = plan.remaining(done)
     if progress is not None:
-        progress.resumed(len(plan.chains) - len(todo.chains))
-    if todo.chains:
+        progress.resumed(len(plan.chains) - len(todo.chains), plan)
+    if todo.chains and runtime is not None:
+        show = cfg.run.progress and sys.stderr.isatty()
+        with tqdm(total=len(todo.chains), desc="shards", unit="shard", disable=not show) as bar:
+            done.update((e.job, e) for e in runtime.executor().execute(todo, _on_shard(bar, progress)))
+    elif todo.chains:
         executor = make_executor(cfg.run)
         pools = Pools()
         show = cfg.run.progress and sys.stderr.isatty()
         try:
             pools = start_pools(cfg, plan.keys, [STAGE_BY_NAME[n] for n in plan.stages])  # each loads its model before any shard starts
             with tqdm(total=len(todo.chains), desc="shards", unit="shard", disable=not show) as bar:
-                def shard_done() -> None:
-                    bar.update()
-                    if progress is not None:
-                        progress.shard_done()
-
-                done.update((e.job, e) for e in executor.execute(todo, shard_done))
+                done.update((e.job, e) for e in executor.execute(todo, _on_shard(bar, progress)))
         finally:
             pools.close()
             executor.close()
