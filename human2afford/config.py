@@ -26,7 +26,8 @@ class StageConfig(_Strict):
 
 class IngestConfig(StageConfig):
     min_frames: int = Field(2, ge=2, description="clips with fewer decodable frames are rejected")
-    max_frames: int = Field(100_000, ge=2)
+    max_frames: int = Field(100_000, ge=2, description="clips with more frames are rejected; a video whose container declares more (its frame count, or its duration times its rate) is refused before any frame is decoded")
+    max_pixels: int = Field(40_000_000, ge=1, description="videos whose frames have more pixels (width x height, from the stream's header) are refused before any frame is decoded (8K is 33 Mpx)")
     max_sidecar_bytes: int = Field(64 * 2**20, description="larger sidecars are refused unread")
     keep_frames_mb: float = Field(48.0, ge=0, description="a video whose frames fit in this many MiB as RGB is kept decoded for the later stages of the same worker (ingest decodes it all anyway to count its frames)")
     default_hfov_deg: float = Field(60.0, gt=1, lt=179, description="horizontal field of view assumed when neither the sidecar nor the container gives intrinsics (a phone's main camera films at about 60-70 degrees)")

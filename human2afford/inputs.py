@@ -2,6 +2,8 @@
 and folders of numbered frames, each one clip (the rule: human2afford/frame_folders.py)."""
 from __future__ import annotations
 
+import hashlib
+
 import os
 import posixpath
 from collections import defaultdict
@@ -32,9 +34,52 @@ def list_clips(videos: str, storage: Storage) -> list[ClipRef]:
     """Every clip file and frame folder, sorted by URI. Those that must not be read carry a
     ``listing_issue``. A frame folder is not searched for other clips; when ``videos`` is itself
     one, it is the one clip, with its parent as the input root (its sidecar lies there)."""
-    if is_s3(videos):
-        return _list_s3(videos.rstrip("/"), storage)
-    return _list_local(os.path.abspath(videos))
+    refs = _list_s3(videos.rstrip("/"), storage) if is_s3(videos) else _list_local(os.path.abspath(videos))
+    return _mark_duplicates(refs, storage)
+
+
+MAX_SIDECAR_HASH_BYTES = 64 * 2**20  # as ingest's max_sidecar_bytes: a larger one is refused there anyway
+
+
+def _mark_duplicates(refs: list[ClipRef], storage: Storage) -> list[ClipRef]:
+    """The same clip under two names is curated once: of the files of one size whose contents,
+    with their sidecars' (``NAME.json``: the same video annotated otherwise is another clip), hash
+    the same (only files of a size shared with another are read), all but the first by URI carry
+    a ``listing_issue`` naming it (and become its accounted-for rejects)."""
+    by_size: dict[int, list[ClipRef]] = {}
+    for ref in refs:
+        if ref.listing_issue is None and ref.size > 0 and _is_clip(ref.clip_uri):
+            by_size.setdefault(ref.size, []).append(ref)
+    first_of: dict[str, str] = {}
+    for group in (g for g in by_size.values() if len(g) > 1):
+        seen: dict[str, str] = {}
+        for ref in group:
+            try:
+                key = _content_digest(storage, ref.clip_uri)
+            except OSError:
+                continue  # unreadable now: ingest says why
+            if key in seen:
+                first_of[ref.clip_uri] = seen[key]
+            else:
+                seen[key] = ref.clip_uri
+    if not first_of:
+        return refs
+    return [ref.model_copy(update={"listing_issue": f"the same bytes as {posixpath.basename(first_of[ref.clip_uri])} "
+                                                    f"(curated once, there)"})
+            if ref.clip_uri in first_of else ref for ref in refs]
+
+
+def _content_digest(storage: Storage, uri: str, chunk: int = 1 << 20) -> str:
+    """sha256 of the clip's bytes and of its sidecar's, if it has one."""
+    digest = hashlib.sha256()
+    with storage.open_input(uri) as f:
+        while block := f.read(chunk):
+            digest.update(block)
+    sidecar = uri.rsplit(".", 1)[0] + ".json"
+    digest.update(b"\0sidecar\0")
+    if storage.exists(sidecar):
+        digest.update(storage.read_bytes(sidecar, limit=MAX_SIDECAR_HASH_BYTES))
+    return digest.hexdigest()
 
 
 def _list_local(root: str) -> list[ClipRef]:

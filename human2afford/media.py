@@ -20,6 +20,10 @@ class MediaError(Exception):
     """A clip's video or depth cannot be used; the message is the reject reason."""
 
 
+class MediaRefused(MediaError):
+    """A file refused for what its header says (too large, too long), before any decoding."""
+
+
 @dataclass(frozen=True)
 class VideoInfo:
     num_frames: int
@@ -64,20 +68,24 @@ def _video_stream(container):
     return stream
 
 
-def probe_video(source: str | BinaryIO, keep=None, keep_max_bytes: int = 0) -> VideoInfo:
+def probe_video(source: str | BinaryIO, keep=None, keep_max_bytes: int = 0, max_pixels: int | None = None,
+                max_frames: int | None = None) -> VideoInfo:
     """Decode every frame once (streaming) to learn the true decodable frame count.
 
     ``keep(index, to_rgb, nbytes)`` is given every decoded frame when the container says the
     whole clip fits in ``keep_max_bytes`` as RGB (the decode is paid here anyway; later readers
     find the frames kept): ``to_rgb()`` converts it to (H, W, 3) uint8 RGB of ``nbytes`` bytes,
-    when and if it is wanted. Raises :class:`MediaError` for containers or codecs that
-    cannot be decoded.
+    when and if it is wanted. Before any frame is decoded, the stream's header is held against
+    ``max_pixels`` (width x height) and ``max_frames`` (the frames the container declares, or its
+    duration times its rate): a 20000 x 20000 frame or a ten-hour clip is refused unread. Raises
+    :class:`MediaError` for containers or codecs that cannot be decoded, and for those refusals.
     """
     container = _open_container(source)
     av = _av()
     try:
         stream = _video_stream(container)
         rate = stream.average_rate or stream.guessed_rate or 30
+        _within_limits(stream, float(rate), max_pixels, max_frames)
         count, width, height = 0, 0, 0
         if keep is not None and not (0 < _rgb_bytes(stream) <= keep_max_bytes):
             keep = None
@@ -100,6 +108,29 @@ def probe_video(source: str | BinaryIO, keep=None, keep_max_bytes: int = 0) -> V
                          tuple(sorted((str(k).lower(), str(v)) for k, v in tags.items())))
     finally:
         container.close()
+
+
+def declared_frames(stream, rate: float) -> int | None:
+    """The frames the container says the stream has: its frame count, else its duration times
+    ``rate``; None when it says neither."""
+    if stream.frames:
+        return int(stream.frames)
+    if stream.duration is not None and stream.time_base is not None:
+        return int(float(stream.duration * stream.time_base) * rate)
+    return None
+
+
+def _within_limits(stream, rate: float, max_pixels: int | None, max_frames: int | None) -> None:
+    ctx = stream.codec_context
+    width, height = (ctx.width, ctx.height) if ctx is not None else (0, 0)
+    if max_pixels is not None and width * height > max_pixels:
+        raise MediaRefused(f"frames of {width}x{height} ({width * height / 1e6:.1f} Mpx) exceed ingest.max_pixels "
+                           f"({max_pixels / 1e6:.1f} Mpx); not decoded")
+    declared = declared_frames(stream, rate)
+    # the duration's estimate may run a frame or two over the count: only a clear excess is refused unread
+    if max_frames is not None and declared is not None and declared > max_frames * 1.05 + 2:
+        raise MediaRefused(f"the container declares {declared} frames; at most {max_frames} allowed "
+                           "(ingest.max_frames); not decoded")
 
 
 def _rgb_bytes(stream) -> int:

@@ -17,7 +17,7 @@ from human2afford.config import IngestConfig, digest
 from human2afford.frame_folders import clip_dir, is_folder_uri, scan_folder
 from human2afford.geometry import intrinsics_from_fov
 from human2afford.mcap_io import describe
-from human2afford.media import MediaError, depth_info, probe_frame_files, probe_video
+from human2afford.media import MediaError, MediaRefused, depth_info, probe_frame_files, probe_video
 from human2afford.storage import confined_join
 from schemas import ClipRecord, ClipRef, HandAnnotation
 from schemas.sidecar import Sidecar
@@ -143,7 +143,10 @@ class VideoIngest(SidecarIngest):
         try:
             with storage.open_input(ref.clip_uri) as f:
                 info = probe_video(f, lambda i, to_rgb, n: FRAME_CACHE.put_lazy("rgb", ref.clip_uri, i, to_rgb, n),
-                                   int(self.config.keep_frames_mb * 2 ** 20))
+                                   int(self.config.keep_frames_mb * 2 ** 20), self.config.max_pixels,
+                                   self.config.max_frames)
+        except MediaRefused as e:
+            raise Reject(f"video refused: {e}") from None
         except MediaError as e:
             raise Reject(f"unreadable video: {e}") from None
         self._frame_count_ok(info.num_frames, "video")

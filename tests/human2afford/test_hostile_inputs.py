@@ -162,3 +162,37 @@ def test_bad_and_hostile_files_become_rejects_and_leave_the_good_clip_alone(synt
     kept = [row for f in (tmp_path / "out_mixed" / "rejects").rglob("*.parquet") for row in pq.read_table(f).to_pylist()]
     assert len(kept) == len(report["rejected"])
     assert all(row["stage"] and row["reason"] for row in kept)
+
+
+def test_the_same_clip_under_two_names_is_curated_once(synth_clips, tmp_path):
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    _copy_clip(synth_clips, "clip_0000", videos)
+    for suffix in (".mp4", ".json"):
+        shutil.copy(videos / f"clip_0000{suffix}", videos / f"copy_of_0000{suffix}")
+    # the same video with another sidecar is another clip
+    shutil.copy(videos / "clip_0000.mp4", videos / "renarrated.mp4")
+    sidecar = json.loads((videos / "clip_0000.json").read_text())
+    (videos / "renarrated.json").write_text(json.dumps({**sidecar, "instruction": "lift it"}))
+    code, _, err = h2a_run(videos, tmp_path / "out")
+    assert code == 0, err[-2000:]
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["clips_total"] == 3 and report["samples"] == 2
+    assert [(Path(r["clip_uri"]).name, r["stage"], r["reason"]) for r in report["rejected"]] == [
+        ("copy_of_0000.mp4", "ingest", "the same bytes as clip_0000.mp4 (curated once, there)")]
+    assert sorted(r["instruction"] for r in dataset_rows(tmp_path / "out")) == sorted([sidecar["instruction"], "lift it"])
+
+
+def test_frames_too_large_or_too_many_are_refused_before_decoding(tmp_path):
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    write_video(videos / "wide.mp4", frames=4, size=(640, 480))
+    write_video(videos / "long.mp4", frames=90)
+    code, _, err = h2a_run(videos, tmp_path / "out", "--set", "ingest.max_pixels=100000", "--set", "ingest.max_frames=40")
+    assert code == 0, err[-2000:]
+    reasons = {Path(r["clip_uri"]).name: r["reason"]
+               for r in json.loads((tmp_path / "out" / "report.json").read_text())["rejected"]}
+    assert reasons["wide.mp4"] == ("video refused: frames of 640x480 (0.3 Mpx) exceed ingest.max_pixels (0.1 Mpx); "
+                                   "not decoded")
+    assert reasons["long.mp4"] == ("video refused: the container declares 90 frames; at most 40 allowed "
+                                   "(ingest.max_frames); not decoded")

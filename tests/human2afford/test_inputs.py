@@ -24,14 +24,14 @@ def _tree(root: Path) -> None:
     write_video(root / "P01_01" / "sub" / "hidden_in_frames.mp4")
     (root / "P01_01" / "notes.txt").write_text("not a frame")  # non-images in a frame folder: not part of it
     write_frames(root / "deep" / "er" / "jpegs", frame_images(3), ext=".JPG", name="{:05d}", start=0)
-    write_video(root / "deep" / "b.mp4")
+    write_video(root / "deep" / "b.mp4", frames=7)  # other bytes than a.mp4 (the same bytes are one clip)
     write_frames(root / "one", frame_images(1))  # one picture is not a clip
     write_frames(root / "photos", frame_images(2), name="holiday")  # no numbers: not frames
     (root / "numbered_text").mkdir()
     for i in (1, 2, 3):
         (root / "numbered_text" / f"frame_{i:010d}.txt").write_text("x")  # numbered, but no images
     write_frames(root / "with_video", frame_images(2))
-    write_video(root / "with_video" / "c.mp4")  # a folder holding a clip is a folder of clips
+    write_video(root / "with_video" / "c.mp4", frames=8)  # a folder holding a clip is a folder of clips
 
 
 def test_a_frame_folder_is_one_clip_among_videos(tmp_path):

@@ -106,10 +106,11 @@ def test_symlinks_leaving_the_root_are_not_followed(tmp_path):
     root.mkdir()
     os.symlink(outside / "secret.mp4", root / "link.mp4")
     write_video(root / "inside.mp4")
-    os.symlink(root / "inside.mp4", root / "alias.mp4")  # stays inside: fine
+    os.symlink(root / "inside.mp4", root / "alias.mp4")  # stays inside: fine, and the same clip under two names
     outputs, rejects = _ingest(root)
-    assert rejects == {"link.mp4": "symlink leaves the input root; not followed"}
-    assert sorted(Path(o.clip_uri).name for o in outputs) == ["alias.mp4", "inside.mp4"]
+    assert rejects == {"link.mp4": "symlink leaves the input root; not followed",
+                       "inside.mp4": "the same bytes as alias.mp4 (curated once, there)"}
+    assert sorted(Path(o.clip_uri).name for o in outputs) == ["alias.mp4"]
 
 
 def test_non_utf8_and_very_long_names(tmp_path):
