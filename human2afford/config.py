@@ -367,6 +367,7 @@ class RunConfig(_Strict):
 
     executor: Literal["ray", "serial"] = "ray"
     num_workers: int | None = Field(None, ge=1, description="Ray CPUs to start locally (default: all)")
+    s3_retry_s: float = Field(120.0, ge=0, description="S3: an operation that fails for want of the server (refused or dropped connections, timeouts, 5xx, throttling) is tried again, with doubling waits, for up to this many seconds")
     lease_stale_s: float = Field(60.0, gt=0, description="one writer per output: a run holds OUT/_lease.json, its heartbeat rewritten every quarter of this; a second run refuses, naming the holder, until the holder is gone (its process no longer exists on this host) or silent this long")
     lease_settle_s: float = Field(1.0, ge=0, description="taking the lease: a run writes it, waits this long and reads it back; only the run whose lease is there goes on (two runs started at once)")
     ray_address: str | None = None

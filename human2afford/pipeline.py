@@ -32,7 +32,7 @@ def run_pipeline(cfg: PipelineConfig, videos: str, out: str) -> dict:
     started = time.time()
     validate_backends(cfg)
     check_backends(cfg, STAGES)  # a missing weights file, package or endpoint: one line, before any work
-    options = StorageOptions(s3_endpoint=cfg.run.s3_endpoint)
+    options = StorageOptions(s3_endpoint=cfg.run.s3_endpoint, retry_s=cfg.run.s3_retry_s)
     storage = Storage(options)
     videos, out = _normalise(videos), _normalise(out)
     try:

@@ -2,14 +2,20 @@
 
 Writes are atomic: locally through a hidden temporary file and ``rename``; on S3 an object only
 becomes visible when its upload completes. Readers ignore names starting with ``.`` or ``_``.
+On S3 every operation that fails for want of the server (refused or dropped connections, timeouts,
+5xx, throttling) is tried again with a doubling wait for up to ``StorageOptions.retry_s`` seconds
+in all (``run.s3_retry_s``): a server restarted mid-run costs time, not data. An object read for
+decoding is fetched whole (up to ``BUFFER_MAX_BYTES``) so that a drop mid-stream is retried too.
 Credentials come from the standard AWS environment variables and never enter a URI, a log line or
 a record.
 """
 from __future__ import annotations
 
 import functools
+import io
 import os
 import posixpath
+import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,11 +62,28 @@ def _parquet_leaves(schema: pa.Schema) -> tuple[str, ...]:
     return tuple(c.path for c in pq.ParquetFile(pa.BufferReader(sink.getvalue())).schema)
 
 
+# the messages of S3 errors that a retry can cure (the AWS SDK's error names and curl's)
+TRANSIENT = ("NETWORK_CONNECTION", "curlCode", "Connection refused", "connection reset", "timed out", "Timeout",
+             "SERVICE_UNAVAILABLE", "ServiceUnavailable", "SlowDown", "THROTTLING", "INTERNAL_FAILURE",
+             "InternalError", "503", "500", "502", "504", "Could not connect")
+BUFFER_MAX_BYTES = 512 * 2**20  # S3 objects up to this size are read whole for decoding (retried as one)
+
+
+def transient(error: OSError) -> bool:
+    """Whether an S3 error is the server's absence (retry) rather than an answer (a missing key, a
+    refused credential: no retry)."""
+    if isinstance(error, FileNotFoundError | PermissionError):
+        return False
+    text = str(error)
+    return any(t in text for t in TRANSIENT) and "ACCESS_DENIED" not in text and "NoSuchKey" not in text
+
+
 @dataclass(frozen=True)
 class StorageOptions:
     """How to reach storage; picklable so Ray workers can rebuild filesystems."""
 
     s3_endpoint: str | None = None
+    retry_s: float = 120.0  # S3: how long one operation is tried again while the server is away
 
     def filesystem(self, uri: str) -> tuple[pafs.FileSystem, str]:
         """Filesystem and in-filesystem path for ``uri``."""
@@ -87,28 +110,52 @@ class Storage:
     def fs(self, uri: str) -> tuple[pafs.FileSystem, str]:
         return self.options.filesystem(uri)
 
+    def retrying(self, uri: str, op, *args):
+        """``op(*args)``, tried again on S3 while it fails for want of the server (:func:`transient`),
+        with waits of 0.5, 1, 2 .. 8 s, for up to ``retry_s`` in all."""
+        if not is_s3(uri):
+            return op(*args)
+        deadline, wait = time.monotonic() + self.options.retry_s, 0.5
+        while True:
+            try:
+                return op(*args)
+            except OSError as e:
+                if not transient(e) or time.monotonic() + wait > deadline:
+                    raise
+                time.sleep(wait)
+                wait = min(2 * wait, 8.0)
+
     def exists(self, uri: str) -> bool:
         fs, path = self.fs(uri)
-        return fs.get_file_info(path).type != pafs.FileType.NotFound
+        return self.retrying(uri, fs.get_file_info, path).type != pafs.FileType.NotFound
 
     def is_file(self, uri: str) -> bool:
         fs, path = self.fs(uri)
-        return fs.get_file_info(path).type == pafs.FileType.File
+        return self.retrying(uri, fs.get_file_info, path).type == pafs.FileType.File
 
     def size(self, uri: str) -> int:
         fs, path = self.fs(uri)
-        return fs.get_file_info(path).size or 0
+        return self.retrying(uri, fs.get_file_info, path).size or 0
 
     def read_bytes(self, uri: str, limit: int | None = None) -> bytes:
         """Whole file (or its first ``limit`` bytes)."""
         fs, path = self.fs(uri)
-        with fs.open_input_stream(path) as f:
-            return f.read(limit) if limit is not None else f.read()
+
+        def read() -> bytes:
+            with fs.open_input_stream(path) as f:
+                return f.read(limit) if limit is not None else f.read()
+
+        return self.retrying(uri, read)
 
     def open_input(self, uri: str):
-        """A seekable binary file object (for streaming decoders)."""
+        """A seekable binary file object (for streaming decoders); an S3 object up to
+        ``BUFFER_MAX_BYTES`` is fetched whole first (one retried read), a larger one streamed."""
         fs, path = self.fs(uri)
-        return fs.open_input_file(path)
+        if is_s3(uri):
+            info = self.retrying(uri, fs.get_file_info, path)
+            if info.type == pafs.FileType.File and (info.size or 0) <= BUFFER_MAX_BYTES:
+                return io.BytesIO(self.read_bytes(uri))
+        return self.retrying(uri, fs.open_input_file, path)
 
     def write_bytes(self, uri: str, data: bytes | pa.Buffer) -> None:
         """Atomic write: readers see the old file, nothing, or the whole new file."""
@@ -123,8 +170,11 @@ class Storage:
                 os.fsync(f.fileno())
             os.replace(tmp, path)
         else:
-            with fs.open_output_stream(path) as f:
-                f.write(data)
+            def upload() -> None:
+                with fs.open_output_stream(path) as f:
+                    f.write(data)
+
+            self.retrying(uri, upload)
 
     def write_table(self, uri: str, table: pa.Table) -> None:
         """A Parquet file, written atomically."""
@@ -137,13 +187,15 @@ class Storage:
         file, not through ``pq.read_table``'s dataset layer: that imports ``pyarrow.dataset``
         (75 ms, an eighth of a rerun that has nothing to do) for what is always a single file."""
         fs, path = self.fs(uri)
+        if is_s3(uri):
+            return pq.ParquetFile(pa.BufferReader(self.read_bytes(uri))).read(columns=columns)
         with fs.open_input_file(path) as f:
             return pq.ParquetFile(f).read(columns=columns)
 
     def delete(self, uri: str) -> None:
         fs, path = self.fs(uri)
         try:
-            fs.delete_file(path)
+            self.retrying(uri, fs.delete_file, path)
         except FileNotFoundError:
             pass
         except OSError:
@@ -155,9 +207,9 @@ class Storage:
     def list_files(self, uri: str, suffix: str = "") -> list[str]:
         """Visible files (no '.'/'_' prefixed names) under ``uri``, recursively, sorted URIs."""
         fs, root = self.fs(uri)
-        if fs.get_file_info(root).type == pafs.FileType.NotFound:
+        if self.retrying(uri, fs.get_file_info, root).type == pafs.FileType.NotFound:
             return []
-        infos = fs.get_file_info(pafs.FileSelector(root, recursive=True))
+        infos = self.retrying(uri, fs.get_file_info, pafs.FileSelector(root, recursive=True))
         out = []
         for info in infos:
             name = posixpath.basename(info.path)

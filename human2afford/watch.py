@@ -55,7 +55,7 @@ class Watcher:
     def __init__(self, cfg: PipelineConfig, videos: str, out: str, poll_s: float = 30.0):
         self.cfg, self.poll_s = cfg, poll_s
         self.videos, self.out = _normalise(videos), _normalise(out)
-        self.options = StorageOptions(s3_endpoint=cfg.run.s3_endpoint)
+        self.options = StorageOptions(s3_endpoint=cfg.run.s3_endpoint, retry_s=cfg.run.s3_retry_s)
         self.storage = Storage(self.options)
         self._stop = threading.Event()
         self.batches = 0
