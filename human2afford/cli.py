@@ -7,6 +7,7 @@ a fatal error; always a one-line message, a traceback only with ``--debug``.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import sys
 from pathlib import Path
@@ -600,6 +601,17 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("h2a: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:
+        if args.debug:
+            raise
+        if e.errno == errno.ENOSPC:
+            where = f" writing {e.filename}" if getattr(e, "filename", None) else ""
+            print(f"h2a: fatal: no space left on the device{where}; free some and run the same command again "
+                  "(it resumes where it stopped)", file=sys.stderr)
+        else:
+            first = (str(e).strip().splitlines() or [""])[0][:300]
+            print(f"h2a: fatal: {type(e).__name__}: {first}", file=sys.stderr)
+        return 1
     except Exception as e:  # fatal: one line unless --debug
         if args.debug:
             raise

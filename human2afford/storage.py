@@ -11,6 +11,7 @@ a record.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import io
 import os
@@ -164,11 +165,17 @@ class Storage:
         if isinstance(fs, pafs.LocalFileSystem):
             fs.create_dir(parent, recursive=True)  # S3 has no directories: no marker objects there
             tmp = posixpath.join(parent, f".tmp-{uuid.uuid4().hex}-{posixpath.basename(path)}")
-            with open(tmp, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
+            try:
+                with open(tmp, "wb") as f:
+                    f.write(data)
+                    f.flush()
+                    os.fsync(f.fileno())
+                os.replace(tmp, path)
+            except BaseException:
+                # a full disk (or a kill): nothing half-written stays behind, not even hidden
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+                raise
         else:
             def upload() -> None:
                 with fs.open_output_stream(path) as f:
