@@ -439,7 +439,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 BUDGET_FIGURES = ("yield", "precision", "uv_within_15px", "rot_err_deg_median", "finger_pair_acc", "mask_iou_median",
-                  "dz_median_m", "contact_frame_abs_err_median")
+                  "dz_median_m", "contact_frame_abs_err_median", "contact_frame_err_over_1")
 
 
 def cmd_bench_paper(args: argparse.Namespace) -> int:

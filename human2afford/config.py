@@ -209,7 +209,7 @@ class MaskConfig(StageConfig):
     detector_max_side: int = Field(1333, ge=32, description="grounded-sam2: ... and longest side at most this")
     trust_remote_code: bool = Field(False, description="grounded-sam2: load model directories that ship their own modelling code (config.json's auto_map: a lab's own variant, or the oracle stand-ins of h2a bench paper); runs that code")
     segment_frame: Literal["pre_contact", "contact"] = Field("pre_contact", description="grounded-sam2: segment I_p directly (the hand's prior projected into it), or I_c, where the hand's box says which object it holds, the mask then carried to I_p by tracked points and completed there by SAM2 (the paper's order)")
-    carry_cover: float = Field(0.7, ge=0, le=1, description="grounded-sam2, segment_frame=contact: SAM2's mask on I_p is kept when it holds this fraction of the mask carried from I_c (and is at most 6 times its size: it adds what the hand hid there); else the carried mask")
+    carry_cover: float = Field(0.5, ge=0, le=1, description="grounded-sam2, segment_frame=contact: SAM2's mask on I_p is kept when it holds this fraction of the mask carried from I_c (and is at most 12 times its size: it adds what the hand hid there); else the carried mask")
 
 
 class HandConfig(StageConfig):

@@ -83,7 +83,7 @@ def run_paper_bench(work: Path, clips: int, seed: int, depth: bool, errors: Orac
         generate(truth, clips, seed=seed, mix=mix)
         (truth / "done").write_text("")
     videos = truth if depth else without_depth(truth, work / f"{truth.name}-no-depth")
-    tag = f"{'depth' if depth else 'no-depth'}-{digest(errors.model_dump(), 8)}"
+    tag = f"{mix}-{clips}-{seed}-{'depth' if depth else 'no-depth'}-{digest([errors.model_dump(), list(extra_sets)], 8)}"
     run_dir, out = work / f"oracles-{tag}", work / f"out-{tag}"
     shutil.rmtree(run_dir, ignore_errors=True)
     shutil.rmtree(out, ignore_errors=True)
@@ -97,5 +97,7 @@ def run_paper_bench(work: Path, clips: int, seed: int, depth: bool, errors: Orac
     finally:
         server.close()
     score = score_dataset(load_dataset_rows(out), videos, profile="annotated" if depth else "no-depth")
-    return {**score, "errors": errors.model_dump(), "seconds": seconds, "vlm_requests": server.vlm.requests,
+    graded = [d for d in score["details"] if d["samples"] and d.get("contact_frame_abs_err") is not None]
+    late = sum(d["contact_frame_abs_err"] > 1 for d in graded) / len(graded) if graded else None
+    return {**score, "contact_frame_err_over_1": late, "errors": errors.model_dump(), "seconds": seconds, "vlm_requests": server.vlm.requests,
             "report": report, "out": str(out)}

@@ -101,7 +101,7 @@ def pick_box(boxes: np.ndarray, scores: np.ndarray, item: GroundingItem, thresho
     return int(np.flatnonzero(ok)[np.argmax(scores[ok])]), ""
 
 
-GROWTH_MAX = 6.0  # SAM2's mask on I_p may be this many times the carried one (what the hand hid), no more
+GROWTH_MAX = 12.0  # SAM2's mask on I_p may be this many times the carried one (what the hand hid), no more
 
 
 def takes_in(refined: np.ndarray, carried: np.ndarray, cover: float) -> bool:
@@ -115,8 +115,8 @@ def carry_mask(rgb_from: np.ndarray, rgb_to: np.ndarray, mask: np.ndarray, point
     """(H, W) bool ``mask`` of ``rgb_from`` -> where it lies in ``rgb_to`` (H, W, 3 uint8 each):
     corners inside it tracked with pyramidal Lucas-Kanade, kept where the track back lands
     within a pixel of its start, a similarity fitted with RANSAC (the identity for fewer than 6
-    tracks: a plain object shows few corners and, before contact, does not move). None for an
-    empty mask."""
+    tracks: a plain object shows few corners and, before contact, does not move; and where the fit
+    matches the pixels worse than the identity). None for an empty mask."""
     if not mask.any():
         return None
     gray_a, gray_b = (cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in (rgb_from, rgb_to))
@@ -130,10 +130,23 @@ def carry_mask(rgb_from: np.ndarray, rgb_to: np.ndarray, mask: np.ndarray, point
         if good.sum() >= 6:
             fitted, _ = cv2.estimateAffinePartial2D(corners[good], ahead[good], method=cv2.RANSAC,
                                                     ransacReprojThreshold=2.0)
-            if fitted is not None:
+            # the fit wins only where it matches the pixels better than staying put: a moving arm
+            # beside a resting object drags corners along
+            if fitted is not None and _misfit(gray_a, gray_b, mask, fitted) < _misfit(gray_a, gray_b, mask, warp):
                 warp = fitted
     h, w = mask.shape
     return cv2.warpAffine(mask.astype(np.uint8), warp, (w, h), flags=cv2.INTER_NEAREST).astype(bool)
+
+
+def _misfit(gray_a: np.ndarray, gray_b: np.ndarray, mask: np.ndarray, warp: np.ndarray) -> float:
+    """Median grey difference (0-255) between the masked pixels of ``gray_a`` and where ``warp``
+    puts them in ``gray_b``."""
+    h, w = mask.shape
+    moved = cv2.warpAffine(gray_a, warp, (w, h), flags=cv2.INTER_LINEAR)
+    where = cv2.warpAffine(mask.astype(np.uint8), warp, (w, h), flags=cv2.INTER_NEAREST).astype(bool)
+    if not where.any():
+        return float("inf")
+    return float(np.median(np.abs(moved[where].astype(np.float32) - gray_b[where])))
 
 
 def sam_input_size(config) -> int:
@@ -236,7 +249,9 @@ class GroundedSam2Mask(ModelBackend):
         carried, prompts = [], []
         for item, res in zip(items, results):
             h, w = item.rgb.shape[:2]
-            mask_c = (cv2.resize(res.logits, (w, h), interpolation=cv2.INTER_LINEAR) > 0) & ~item.hand
+            sam_c = cv2.resize(res.logits, (w, h), interpolation=cv2.INTER_LINEAR) > 0
+            # the drawn hand is wider than the hand: a small part it swallows whole keeps SAM2's pixels
+            mask_c = sam_c & ~item.hand if (sam_c & ~item.hand).any() else sam_c
             moved = carry_mask(item.rgb, item.to_rgb, mask_c)
             carried.append(moved)
             if moved is None or not moved.any():
