@@ -67,7 +67,7 @@ class HamerHand(ModelBackend):
         problems = (missing_packages("hamer", "chumpy")  # chumpy: real MANO pickles hold chumpy arrays
                     + missing_path(self.config.hamer_checkpoint, "HaMeR checkpoint", "hand.hamer_checkpoint")
                     + missing_path(self.config.mano_dir, "MANO model", "hand.mano_dir", "MANO_RIGHT.pkl"))
-        if self.config.hamer_checkpoint and not problems:
+        if self.config.hamer_checkpoint and Path(self.config.hamer_checkpoint).expanduser().exists():
             config_yaml = Path(self.config.hamer_checkpoint).expanduser().parent.parent / "model_config.yaml"
             if not config_yaml.exists():
                 problems.append(f"HaMeR model config: {config_yaml} is missing (it comes with the checkpoint)")

@@ -22,6 +22,67 @@ def test_hamer_names_what_is_missing(tmp_path):
     assert f"MANO model: {tmp_path / 'MANO_RIGHT.pkl'} is missing (hand.mano_dir)" in msg
 
 
+def _hamer_tree(root):
+    """HaMeR's layout: <clone>/_DATA/hamer_ckpts/checkpoints/hamer.ckpt, its model_config.yaml two
+    levels up, and the data its code reads from ./_DATA."""
+    ckpt = root / "_DATA" / "hamer_ckpts" / "checkpoints" / "hamer.ckpt"
+    ckpt.parent.mkdir(parents=True)
+    ckpt.write_bytes(b"ckpt")
+    return ckpt
+
+
+def test_hamer_names_its_data_files_and_finds_its_directory(tmp_path):
+    from human2afford.config import HandConfig
+    from stages.hand_models import HamerHand, hamer_root
+
+    ckpt = _hamer_tree(tmp_path / "hamer")
+    (tmp_path / "mano").mkdir()
+    (tmp_path / "mano" / "MANO_RIGHT.pkl").write_bytes(b"x")
+    cfg = HandConfig(backend="hamer", hamer_checkpoint=str(ckpt), mano_dir=str(tmp_path / "mano"))
+    assert hamer_root(cfg) == (tmp_path / "hamer").resolve()
+    problems = HamerHand(cfg, None).requirements()
+    assert f"HaMeR model config: {ckpt.parent.parent / 'model_config.yaml'} is missing (it comes with the checkpoint)" in problems
+    data = (tmp_path / "hamer").resolve() / "_DATA" / "data"
+    assert f"HaMeR data: {data / 'mano' / 'MANO_RIGHT.pkl'} is missing (hand.hamer_dir)" in problems
+    assert f"HaMeR data: {data / 'mano_mean_params.npz'} is missing (hand.hamer_dir)" in problems
+    elsewhere = tmp_path / "ckpt_alone" / "hamer.ckpt"
+    elsewhere.parent.mkdir()
+    elsewhere.write_bytes(b"ckpt")
+    assert hamer_root(HandConfig(hamer_checkpoint=str(elsewhere))) is None
+    assert any("set hand.hamer_dir" in p for p in HamerHand(HandConfig(hamer_checkpoint=str(elsewhere)), None).requirements())
+
+
+def test_hamer_loads_in_its_own_directory(tmp_path, monkeypatch):
+    """HaMeR's loader reads ./_DATA: the backend runs it from the directory holding _DATA, and goes
+    back. A stand-in ``hamer`` package records where it was called from (HaMeR itself cannot be
+    installed here)."""
+    import os
+    import sys
+
+    from human2afford.config import HandConfig
+    from stages.hand_models import HamerHand
+
+    ckpt = _hamer_tree(tmp_path / "clone")
+    pkg = tmp_path / "site" / "hamer"
+    (pkg / "models").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "models" / "__init__.py").write_text(
+        "import os, torch\nCALLS = []\n"
+        "def load_hamer(checkpoint):\n"
+        "    assert os.path.isdir('./_DATA'), os.getcwd()\n"
+        "    CALLS.append((os.getcwd(), checkpoint))\n"
+        "    return torch.nn.Linear(1, 1), {'MODEL': {}}\n")
+    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    for name in [m for m in sys.modules if m == "hamer" or m.startswith("hamer.")]:
+        monkeypatch.delitem(sys.modules, name)
+    here = os.getcwd()
+    backend = HamerHand(HandConfig(backend="hamer", hamer_checkpoint=str(ckpt)), None)
+    backend.load("cpu")
+    from hamer.models import CALLS
+
+    assert CALLS == [(str((tmp_path / "clone").resolve()), str(ckpt.resolve()))] and os.getcwd() == here
+
+
 def test_wilor_names_what_is_missing(tmp_path):
     (tmp_path / "wilor" / "models").mkdir(parents=True)
     (tmp_path / "wilor" / "models" / "__init__.py").write_text("")
