@@ -457,9 +457,12 @@ def load_config(path: str | Path | None = None, overrides: list[str] = (), prese
     overrides + run settings, each over the one before -> validated config."""
     data: dict[str, Any] = {}
     if preset is not None:
-        from human2afford.presets import load_preset
+        from human2afford.presets import UnknownPreset, load_preset
 
-        data = load_preset(preset)
+        try:
+            data = load_preset(preset)
+        except UnknownPreset as e:
+            raise ConfigError(str(e)) from None
     if path is not None:
         try:
             data = merged(data, tomllib.loads(Path(path).read_text()))

@@ -12,7 +12,8 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import ClassVar, Generic, TypeVar
 
-from human2afford.config import ConfigError, StageConfig
+from human2afford.config import StageConfig
+from human2afford.registry import Registry  # noqa: F401 -- the stages take it from here
 from human2afford.storage import Storage
 from schemas import RejectRecord
 from schemas.arrow import Record
@@ -61,10 +62,14 @@ class Backend(ABC, Generic[In, Out]):
     """One way of doing a stage's work. Subclasses register with ``@REGISTRY.register(name)``."""
 
     name: ClassVar[str] = ""
+    batches: ClassVar[bool] = False  # True: prefetch(records) runs its model over a stage's records at once
 
     def __init__(self, config: StageConfig, context: StageContext):
         self.config = config
         self.context = context
+
+    def prefetch(self, records: list[In]) -> None:
+        """Batching backends (``batches``): the work of all ``records`` at once, before process."""
 
     def setup(self) -> None:
         """Load models or other heavy state; called once per process before any record."""
@@ -77,34 +82,6 @@ class Backend(ABC, Generic[In, Out]):
     @abstractmethod
     def process(self, record: In) -> list[Out]:
         """Output records for one input record; raise :class:`Reject` to reject it."""
-
-
-class Registry:
-    """Implementations of one role by name (a stage's backends; ``noun="estimator"`` for the hand
-    estimators); an unknown name lists the known ones (with ``auto`` where a stage picks)."""
-
-    def __init__(self, stage: str, noun: str = "backend", auto: bool = True):
-        self.stage, self.noun, self.auto = stage, noun, auto
-        self._backends: dict[str, type] = {}
-
-    def register(self, name: str):
-        def decorate(cls: type) -> type:
-            if name in self._backends:
-                raise ValueError(f"{self.stage} {self.noun} {name!r} registered twice")
-            cls.name = name
-            self._backends[name] = cls
-            return cls
-        return decorate
-
-    def names(self) -> list[str]:
-        return list(self._backends)
-
-    def get(self, name: str) -> type:
-        try:
-            return self._backends[name]
-        except KeyError:
-            known = ", ".join((["auto"] if self.auto else []) + list(self._backends))
-            raise ConfigError(f"unknown {self.stage} {self.noun} {name!r}; known: {known}") from None
 
 
 @dataclass
@@ -170,10 +147,21 @@ class Stage(ABC):
         return result
 
     def prefetch(self, records: list[Record]) -> None:
-        """Model backends run their model over all the records they will get, in one batch."""
-        from stages.models import prefetch_models  # stages/models.py builds on this module
-
-        prefetch_models(self, records)
+        """Backends that batch (the model backends, ``Backend.batches``) run their model over all
+        the records they will get, in one batch, before the records are processed one by one."""
+        if not any(b.batches for b in self.backends):
+            return
+        by_backend: dict[int, list[Record]] = {}
+        for record in records:
+            try:
+                backend = self.pick_backend(record)
+            except Exception:  # noqa: BLE001 -- process_batch turns it into this record's reject
+                continue
+            if backend.batches:
+                by_backend.setdefault(id(backend), []).append(record)
+        for backend in self.backends:
+            if id(backend) in by_backend:
+                backend.prefetch(by_backend[id(backend)])
 
     def reject(self, record: Record, reason: str, detail: str | None = None, event_id: str | None = None) -> RejectRecord:
         return RejectRecord(

@@ -313,3 +313,46 @@ def iter_rgb_frames(context: StageContext, record: ClipRecord, frames) -> Iterat
 
 def read_rgb_frames(context: StageContext, record: ClipRecord, frames) -> dict[int, np.ndarray]:
     return dict(iter_rgb_frames(context, record, frames))
+
+
+# --- object points to track (the track backends share them) ---------------------------------
+def sample_object_points(gray: np.ndarray, mask: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Up to ``n`` (N, 2) float32 pixels inside ``mask``: good corners, topped up with a grid."""
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8))
+    if inner.sum() < 4:
+        inner = mask.astype(np.uint8)
+    corners = cv2.goodFeaturesToTrack(gray, maxCorners=n // 2, qualityLevel=0.01, minDistance=3, mask=inner)
+    pts = corners.reshape(-1, 2) if corners is not None else np.zeros((0, 2), np.float32)
+    ys, xs = np.nonzero(inner)
+    need = n - len(pts)
+    if need > 0 and len(xs):
+        pick = rng.choice(len(xs), min(need, len(xs)), replace=False)
+        pts = np.vstack([pts, np.stack([xs[pick], ys[pick]], axis=1)])
+    return pts.astype(np.float32)
+
+
+def sample_with_the_grasp(gray: np.ndarray, mask: np.ndarray, hand_c, n: int, seed: int) -> np.ndarray:
+    """Up to ``n`` (N, 2) object points (:func:`sample_object_points`); when the part of ``mask``
+    where the fingers close at I_c (the hull of the thumb/index/middle tips, a fifth of a palm wider)
+    is under a fifth of it, half of them there: a large moving part (a drawer front with its handle)
+    would otherwise leave few points between the fingertips."""
+    rng = np.random.default_rng(seed)
+    if hand_c is None:
+        return sample_object_points(gray, mask, n, rng)
+    near = mask & tips_hull(hand_c.joints_uv[[4, 8, 12]], mask.shape, 0.2 * palm_px(hand_c))
+    if near.sum() < 4 or near.sum() >= 0.2 * mask.sum():
+        return sample_object_points(gray, mask, n, rng)
+    return np.vstack([sample_object_points(gray, mask, n - n // 2, rng),
+                      sample_object_points(gray, near, n // 2, np.random.default_rng(seed + 1))]).astype(np.float32)
+
+
+# --- the hand stage's record (its backends share it) ------------------------------------------
+def hand_record(record, hand: "Hand", at_p: "Hand | None", source: str):
+    """The HandRecord of ``record`` (a MaskRecord) with ``hand`` at I_c and ``at_p`` at I_p."""
+    from schemas import HandRecord
+
+    return HandRecord.extend(record, joints_cam_c=hand.joints_cam.ravel().tolist(),
+        joints_uv_c=hand.joints_uv.ravel().tolist(),
+        joints_cam_p=at_p.joints_cam.ravel().tolist() if at_p else None,
+        joints_uv_p=at_p.joints_uv.ravel().tolist() if at_p else None,
+        hand_source=source)

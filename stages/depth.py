@@ -9,6 +9,7 @@ from human2afford.media import encode_depth
 from schemas import DepthRecord, KeyframeRecord
 from stages.base import Backend, Registry, Reject, Stage
 from stages.common import read_depth_frames
+from stages.depth_models import DepthAnythingDepth, Metric3dDepth
 
 REGISTRY = Registry("depth")
 
@@ -43,4 +44,5 @@ class DepthStage(Stage):
     registry = REGISTRY
 
 # model backends (after the offline ones: ``auto`` never reaches them; name them in the config)
-from stages import depth_models  # noqa: E402,F401
+REGISTRY.register("depth-anything")(DepthAnythingDepth)
+REGISTRY.register("metric3d")(Metric3dDepth)

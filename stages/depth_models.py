@@ -28,7 +28,6 @@ from human2afford.media import decode_rgb, encode_depth
 from schemas import DepthRecord, KeyframeRecord
 from stages.base import Reject
 from stages.common import intrinsics
-from stages.depth import REGISTRY
 from stages.models import ModelBackend, hub_missing, load_hub_model, missing_packages, missing_path
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -62,7 +61,6 @@ def model_input(rgb: np.ndarray, short_side: int, mean: np.ndarray, std: np.ndar
     return np.ascontiguousarray(((x - mean) / std).transpose(2, 0, 1))
 
 
-@REGISTRY.register("depth-anything")
 class DepthAnythingDepth(ModelBackend):
     """Depth of I_p and I_c from a metric Depth Anything model: two model inputs per record."""
 
@@ -183,7 +181,6 @@ def unpad(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.ascontiguousarray(depth[top:top + size[0], left:left + size[1]], np.float32)
 
 
-@REGISTRY.register("metric3d")
 class Metric3dDepth(ModelBackend):
     """Depth of I_p and I_c from Metric3D v2: its ONNX export through onnxruntime
     (``depth.metric3d.onnx``), or the hub model of a local clone with the user's checkpoint

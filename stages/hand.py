@@ -13,18 +13,11 @@ from human2afford.config import HandConfig
 from human2afford.media import decode_rgb
 from schemas import HandRecord, MaskRecord
 from stages.base import Backend, Registry, Reject, Stage
-from stages.common import Hand, hands_by_frame, intrinsics
+from stages.common import Hand, hand_record, hands_by_frame, intrinsics
+from stages.hand_models import HamerHand, WilorHand
 from stages.keyframes.annotated import joint_noise_m
 
 REGISTRY = Registry("hand")
-
-
-def hand_record(record: MaskRecord, hand: Hand, at_p: Hand | None, source: str) -> HandRecord:
-    return HandRecord.extend(record, joints_cam_c=hand.joints_cam.ravel().tolist(),
-        joints_uv_c=hand.joints_uv.ravel().tolist(),
-        joints_cam_p=at_p.joints_cam.ravel().tolist() if at_p else None,
-        joints_uv_p=at_p.joints_uv.ravel().tolist() if at_p else None,
-        hand_source=source)
 
 
 @REGISTRY.register("sidecar")
@@ -94,4 +87,5 @@ class HandStage(Stage):
     registry = REGISTRY
 
 # model backends (after the offline ones: ``auto`` never reaches them; name them in the config)
-from stages import hand_models  # noqa: E402,F401
+REGISTRY.register("hamer")(HamerHand)
+REGISTRY.register("wilor")(WilorHand)

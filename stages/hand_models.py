@@ -24,8 +24,7 @@ from human2afford.geometry import project
 from human2afford.media import decode_rgb
 from schemas import HandRecord, MaskRecord
 from stages.base import Reject
-from stages.common import Hand, hands_by_frame, intrinsics
-from stages.hand import REGISTRY, hand_record
+from stages.common import Hand, hand_record, hands_by_frame, intrinsics
 from stages.models import ModelBackend, missing_packages, missing_path, working_directory
 
 
@@ -56,7 +55,6 @@ def camera_translation(cam: np.ndarray, box_center: np.ndarray, box_size: float,
     return np.array([2 * (box_center[0] - cx) / bs + tx, 2 * (box_center[1] - cy) / bs + ty, 2 * fx / bs])
 
 
-@REGISTRY.register("hamer")
 class HamerHand(ModelBackend):
     config: HandConfig
     needs = ("HaMeR installed from github.com/geopavlakos/hamer with its checkpoint (_DATA/hamer_ckpts/"
@@ -157,7 +155,6 @@ WILOR_FILES = ("wilor/models/__init__.py", "pretrained_models/model_config.yaml"
                "mano_data/MANO_RIGHT.pkl")
 
 
-@REGISTRY.register("wilor")
 class WilorHand(HamerHand):
     """WiLoR (github.com/rolpotamias/WiLoR), HaMeR's interface with its own weights: the same crop
     (its ViTDetDataset), the same outputs (``pred_mano_params`` as rotation matrices and the

@@ -108,6 +108,7 @@ class ModelBackend(Backend):
     """A backend whose model can be served by an actor pool (``pooled``)."""
 
     pooled: ClassVar[bool] = True
+    batches: ClassVar[bool] = True
     # what the user supplies (weights, clone, where to get them, the settings); `h2a backends` shows it
     needs: ClassVar[str] = ""
 
@@ -177,24 +178,6 @@ class ModelBackend(Backend):
         if done is None:
             done = self.run_model(self.prepare(record))
         return self.finish(record, done)
-
-
-def prefetch_models(stage: Stage, records: list[Record]) -> None:
-    """Before a stage runs its records one by one: each model backend runs its model over the
-    records it will be picked for, in one batch."""
-    if not any(isinstance(b, ModelBackend) for b in stage.backends):
-        return
-    by_backend: dict[int, list[Record]] = {}
-    for record in records:
-        try:
-            backend = stage.pick_backend(record)
-        except Exception:  # noqa: BLE001 -- process_batch turns it into this record's reject
-            continue
-        if isinstance(backend, ModelBackend):
-            by_backend.setdefault(id(backend), []).append(record)
-    for backend in stage.backends:
-        if id(backend) in by_backend:
-            backend.prefetch(by_backend[id(backend)])
 
 
 def configured_model_backends(cfg: PipelineConfig, stages) -> list[tuple[type[Stage], type[ModelBackend]]]:

@@ -26,9 +26,8 @@ from human2afford.config import CoTrackerConfig, SpaTrackerConfig, TrackConfig
 from human2afford.media import decode_depth, decode_mask
 from schemas import PoseRecord, TrackRecord
 from stages.base import Reject
-from stages.common import hands_by_frame, iter_depth_frames, iter_rgb_frames
+from stages.common import hands_by_frame, iter_depth_frames, iter_rgb_frames, sample_with_the_grasp
 from stages.models import ModelBackend, hub_missing, load_hub_model, missing_packages, missing_path
-from stages.track import REGISTRY, sample_with_the_grasp
 
 
 def requery(tracks: np.ndarray, visible: np.ndarray, start: int, stop: int) -> np.ndarray:
@@ -67,7 +66,6 @@ def track_in_windows(run, video: np.ndarray, start: np.ndarray, window: int, ove
         s = s_next
 
 
-@REGISTRY.register("cotracker3")
 class CoTracker3Track(ModelBackend):
     """Object points of I_p followed to I_c by CoTracker3; one model item per record (its frames
     and points), items of one shape run as one batch."""
@@ -197,7 +195,6 @@ def clone_requirements_missing(repo_dir: str | None) -> list[str]:
     return missing_packages(*dict.fromkeys(names))
 
 
-@REGISTRY.register("spatracker")
 class SpaTrackerTrack(CoTracker3Track):
     """Object points of I_p followed to I_c by SpaTracker (3-D tracking with the frames' depth);
     one model item per record, run one at a time (its predictor takes a batch of one)."""

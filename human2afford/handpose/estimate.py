@@ -6,7 +6,7 @@ from typing import Iterable, Iterator, Protocol
 
 import numpy as np
 
-from stages.base import Registry
+from human2afford.registry import Registry
 
 Intrinsics = tuple[float, float, float, float]  # fx, fy, cx, cy (pixels)
 

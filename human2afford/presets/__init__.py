@@ -16,12 +16,14 @@ def names() -> list[str]:
     return sorted(p.name[:-5] for p in resources.files(__name__).iterdir() if p.name.endswith(".toml"))
 
 
+class UnknownPreset(ValueError):
+    """No preset of that name ships; the message lists those that do."""
+
+
 def preset_path(name: str):
     """The preset's TOML file (a traversable resource); an unknown name lists the known ones."""
-    from human2afford.config import ConfigError
-
     if name not in names():
-        raise ConfigError(f"unknown preset {name!r}; known: {', '.join(names())}")
+        raise UnknownPreset(f"unknown preset {name!r}; known: {', '.join(names())}")
     return resources.files(__name__) / f"{name}.toml"
 
 

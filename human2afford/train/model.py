@@ -23,7 +23,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from stages.base import Registry
+from human2afford.registry import Registry
 
 RGBD_ENCODERS = Registry("rgbd_encoder")
 DEPTH_SCALE_M = 2.0  # depth / 2 m: the synthetic and tabletop scenes lie within about 2 m

@@ -21,7 +21,7 @@ import zlib
 import numpy as np
 import torch
 
-from stages.base import Registry
+from human2afford.registry import Registry
 
 TEXT_ENCODERS = Registry("text_encoder")
 
