@@ -196,3 +196,45 @@ def test_frames_too_large_or_too_many_are_refused_before_decoding(tmp_path):
                                    "not decoded")
     assert reasons["long.mp4"] == ("video refused: the container declares 90 frames; at most 40 allowed "
                                    "(ingest.max_frames); not decoded")
+
+
+def _reencode_variable_rate(src: Path, dst: Path) -> int:
+    """``src`` re-encoded with frame intervals alternating 20 and 47 ms (a phone's variable frame
+    rate); returns the frame count."""
+    import av
+    from fractions import Fraction
+
+    from human2afford.media import iter_frames, probe_video
+
+    frames = [rgb for _, rgb in iter_frames(str(src), range(probe_video(str(src)).num_frames))]
+    h, w = frames[0].shape[:2]
+    with av.open(str(dst), "w") as out:
+        stream = out.add_stream("libx264", rate=30)
+        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+        stream.codec_context.time_base = stream.time_base = Fraction(1, 1000)
+        stream.options = {"bf": "0"}
+        pts = 0
+        for i, rgb in enumerate(frames):
+            frame = av.VideoFrame.from_ndarray(rgb, format="rgb24")
+            frame.pts, frame.time_base = pts, Fraction(1, 1000)
+            pts += 20 if i % 2 else 47
+            for packet in stream.encode(frame):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+    return len(frames)
+
+
+def test_a_variable_frame_rate_clip_is_read_frame_by_frame(synth_clips, tmp_path):
+    """Every frame is one index whatever its timestamp: the sidecar's per-frame hands still fit."""
+    from human2afford.media import probe_video
+
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    _copy_clip(synth_clips, "clip_0000", videos)
+    n = _reencode_variable_rate(synth_clips / "clip_0000.mp4", videos / "clip_0000.mp4")
+    assert probe_video(str(videos / "clip_0000.mp4")).num_frames == n
+    code, _, err = h2a_run(videos, tmp_path / "out")
+    assert code == 0, err[-2000:]
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["samples"] == 1 and report["rejected"] == []
