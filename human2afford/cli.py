@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import errno
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -583,10 +584,19 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_backends(args: argparse.Namespace) -> int:
+    from human2afford.backends import run_backends
+    from human2afford.config import load_config
+
+    return run_backends(load_config(args.config, args.overrides, preset=args.preset), args.json,
+                        paper=args.preset == "paper")
+
+
 COMMANDS = {"run": cmd_run, "synth": cmd_synth, "inspect": cmd_inspect, "score": cmd_score,
             "hands": cmd_hands, "export-mcap": cmd_export_mcap, "convert-droid": cmd_convert_droid,
             "train": cmd_train, "predict": cmd_predict, "evaluate": cmd_evaluate, "demo": cmd_demo,
-            "bench": cmd_bench, "bench-paper": cmd_bench_paper, "status": cmd_status}
+            "bench": cmd_bench, "bench-paper": cmd_bench_paper, "status": cmd_status,
+            "backends": cmd_backends}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -601,6 +611,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("h2a: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `h2a ... | head`: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as e:
         if args.debug:
             raise
@@ -620,15 +633,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
-def cmd_backends(args: argparse.Namespace) -> int:
-    from human2afford.backends import run_backends
-    from human2afford.config import load_config
 
-    return run_backends(load_config(args.config, args.overrides, preset=args.preset), args.json,
-                        paper=args.preset == "paper")
-
-
-COMMANDS["backends"] = cmd_backends
 
 
 if __name__ == "__main__":
