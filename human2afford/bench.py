@@ -319,7 +319,7 @@ def _median_cpu(runs: list[dict]) -> float | None:
 
 
 def _markers(out: Path) -> list[dict]:
-    return [json.loads(m.read_text()) for m in (out / "manifests").rglob("*.json") if m.name != "run.json"]
+    return [json.loads(m.read_text()) for m in (out / "manifests").rglob("*.json") if m.parent.name != "manifests"]  # not run.json or progress.json
 
 
 def _workers(out: Path) -> dict[str, dict]:

@@ -42,9 +42,10 @@ def hand_rows(frame: int, joints: int = 21):
 
 
 def marker_times(out: Path) -> dict[str, int]:
-    """Completion markers of a run and their mtimes (run.json left out)."""
+    """Completion markers of a run and their mtimes (the run's own files, run.json and
+    progress.json, left out: they are rewritten by every run)."""
     return {str(p.relative_to(out)): p.stat().st_mtime_ns for p in (out / "manifests").rglob("*.json")
-            if p.name != "run.json"}
+            if p.parent.name != "manifests"}
 
 
 def dataset_rows(out: Path) -> list[dict]:

@@ -175,7 +175,7 @@ def _marker_nodes(out: Path) -> dict[str, int]:
 
     nodes: dict[str, int] = {}
     for marker in (out / "manifests").rglob("*.json") if (out / "manifests").exists() else []:
-        if marker.name != "run.json":
+        if marker.parent.name != "manifests":  # not run.json or progress.json
             try:
                 node = json.loads(marker.read_text()).get("node_id")
             except ValueError:
