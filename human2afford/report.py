@@ -8,8 +8,19 @@ from human2afford.storage import Storage
 from manifests import ShardEntry
 
 
-def _concat(storage: Storage, uris: list[str], columns: list[str]) -> pa.Table:
-    tables = [storage.read_table(u, columns) for u in uris]
+def _concat(storage: Storage, uris: list[str], columns: list[str], cache: dict | None = None) -> pa.Table:
+    """The ``columns`` of the Parquet files ``uris``, one table. ``cache`` ({(uri, columns):
+    table}, kept by a watching run across its batches): a shard file's name holds its stage key,
+    and the same name always holds the same rows, so a file read once is not read again."""
+    def read(u: str) -> pa.Table:
+        if cache is None:
+            return storage.read_table(u, columns)
+        key = (u, tuple(columns))
+        if key not in cache:
+            cache[key] = storage.read_table(u, columns)
+        return cache[key]
+
+    tables = [read(u) for u in uris]
     tables = [t for t in tables if t.num_rows]
     return pa.concat_tables(tables) if tables else pa.table({c: pa.array([], pa.string()) for c in columns})
 
@@ -26,14 +37,14 @@ def stage_funnel(entries: list[ShardEntry], stages: tuple[str, ...] = tuple(s.na
 
 
 def build_report(plan: Plan, entries: list[ShardEntry], storage: Storage, wall_seconds: float,
-                 jobs_run: int | None = None) -> dict:
+                 jobs_run: int | None = None, cache: dict | None = None) -> dict:
     """conventions.md's run report; ``jobs`` counts the plan's stage jobs (one stage of one
     shard): how many are complete and how many of those this run ran (the rest it resumed from)."""
     # the markers count each job's rows: files of jobs with none are not opened (a rerun of a
     # finished run builds its report from a few column reads, not from every shard)
     final = [e for e in entries if e.stage == plan.final_stage and e.records_out]
-    samples = _concat(storage, [e.data_uri for e in final], ["clip_uri"])
-    rejects = _concat(storage, [e.rejects_uri for e in entries if e.rejected], ["clip_uri", "stage", "reason"])
+    samples = _concat(storage, [e.data_uri for e in final], ["clip_uri"], cache)
+    rejects = _concat(storage, [e.rejects_uri for e in entries if e.rejected], ["clip_uri", "stage", "reason"], cache)
     return {
         "clips_total": len(plan.clip_refs),
         "clips_with_samples": len(set(samples.column("clip_uri").to_pylist())),

@@ -60,6 +60,7 @@ class Watcher:
         self._stop = threading.Event()
         self.batches = 0
         self.progress: Progress | None = None
+        self._tables: dict = {}  # shard files the reports have read (build_report's cache)
 
     def stop(self) -> None:
         self._stop.set()
@@ -122,7 +123,8 @@ class Watcher:
                                     "stage_keys": plan.keys, "clips": [r.clip_uri for r in plan.clip_refs],
                                     "shards": [{"shard_id": s.shard_id, "refs": [r.model_dump() for r in s.refs]}
                                                for s in plan.shards]})
-        report = build_report(plan, entries, self.storage, wall_seconds=time.time() - started, jobs_run=jobs_run)
+        report = build_report(plan, entries, self.storage, wall_seconds=time.time() - started, jobs_run=jobs_run,
+                              cache=self._tables)
         versions = Counter(r.clip_uri for r in plan.clip_refs)
         report["versions"] = {uri: n for uri, n in sorted(versions.items()) if n > 1}
         report["batches"] = self.batches
