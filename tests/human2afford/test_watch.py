@@ -15,6 +15,7 @@ from human2afford.storage import Storage
 from human2afford.watch import ready_clips
 from manifests.lease import LEASE_NAME
 from schemas import ClipRef
+from tests.helpers import dataset_rows
 
 
 def _copy_clip(src, stem, to, age_s=600):
@@ -40,7 +41,14 @@ def _wait(predicate, timeout=240):
     raise AssertionError("timed out")
 
 
-def test_watch_curates_new_clips_keeps_old_shards_and_stops_on_sigterm(synth_clips, tmp_path):
+def _content(rows):
+    """Rows without what depends on where the clip lies, in a stable order."""
+    place = {"clip_uri", "sample_id"}
+    return sorted(({k: v for k, v in r.items() if k not in place} for r in rows),
+                  key=lambda r: (r["instruction"], r["contact_frame"], r["hand_side"]))
+
+
+def test_watch_curates_new_clips_keeps_old_shards_and_stops_on_sigterm(synth_clips, serial_run, tmp_path):
     videos, out = tmp_path / "videos", tmp_path / "out"
     videos.mkdir()
     _copy_clip(synth_clips, "clip_0000", videos)
@@ -58,6 +66,7 @@ def test_watch_curates_new_clips_keeps_old_shards_and_stops_on_sigterm(synth_cli
         now = {p.name: p.read_bytes() for p in (out / "dataset").glob("*.parquet")}
         assert all(now[name] == data for name, data in files.items())  # the first batch's shard as it was
         assert len(now) == 2  # the new clips are a new shard
+        assert _content(dataset_rows(out)) == _content(dataset_rows(serial_run[0]))  # as a batch run over the 3
         status = run_status(Storage(), str(out))
         assert status["state"] == "running" and status["holder"]["pid"] == proc.pid
         # the same name, other bytes: a new version, curated again; the old samples stay
