@@ -1,5 +1,6 @@
 """SIGKILL at any moment, then rerun: the same final dataset as an uninterrupted run."""
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -42,7 +43,8 @@ def test_killed_serial_runs_resume_to_the_identical_dataset(serial_run, synth_cl
     baseline, report = serial_run
     full = max(report["_test_wall_s"], 2.0)
     out = tmp_path / "out"
-    for fraction in (0.1, 0.3, 0.55, 0.8):
+    # five moments of the run, drawn once (seeded): each kill leaves a lease behind that the next run takes over
+    for fraction in sorted(random.Random(5).uniform(0.05, 0.9) for _ in range(5)):
         _kill_after(_start(synth_clips, out, "serial"), full * fraction)
         _no_temporaries_visible(out)
     _finish(synth_clips, out)
