@@ -66,7 +66,7 @@ def _parquet_leaves(schema: pa.Schema) -> tuple[str, ...]:
 # the messages of S3 errors that a retry can cure (the AWS SDK's error names and curl's)
 TRANSIENT = ("NETWORK_CONNECTION", "curlCode", "Connection refused", "connection reset", "timed out", "Timeout",
              "SERVICE_UNAVAILABLE", "ServiceUnavailable", "SlowDown", "THROTTLING", "INTERNAL_FAILURE",
-             "InternalError", "503", "500", "502", "504", "Could not connect")
+             "InternalError", "response code: 5", "Could not connect")  # not bare "500": a key may hold it
 BUFFER_MAX_BYTES = 512 * 2**20  # S3 objects up to this size are read whole for decoding (retried as one)
 
 

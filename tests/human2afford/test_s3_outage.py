@@ -102,3 +102,14 @@ def test_a_server_gone_for_20_s_mid_run_costs_time_not_data(server, synth_clips,
     assert len(got) == len(want) > 0
     strip = lambda rows: [{k: v for k, v in r.items() if k != "clip_uri"} for r in rows]  # noqa: E731
     assert strip(got) == strip(want)
+
+
+def test_only_the_servers_absence_is_retried():
+    from human2afford.storage import transient
+
+    assert transient(OSError("When getting information for key 'a.mp4' in bucket 'b': AWS Error NETWORK_CONNECTION "
+                             "during HeadObject operation: curlCode: 7, Could not connect to server"))
+    assert transient(OSError("AWS Error SLOW_DOWN during PutObject operation: SlowDown"))
+    assert not transient(FileNotFoundError("Path does not exist 'b/clip_0500.mp4'"))
+    assert not transient(OSError("When reading 'b/clip_0500.mp4': AWS Error ACCESS_DENIED during GetObject operation"))
+    assert not transient(OSError("When reading 'b/run_500/x.json': AWS Error INVALID_PARAMETER"))
