@@ -273,10 +273,6 @@ class VlmVerifier:
                 return candidate, None  # the pixel evidence stands, as with no verifier
             return None, f"vlm verifier unavailable: {e}"
 
-    def keep(self, record: ClipRecord, event) -> str | None:
-        """None to keep the event as it is, else why it is dropped (``task = "verify"``)."""
-        return self.review(record, event)[1]
-
     def description(self, record: ClipRecord, event) -> dict[str, str]:
         """The clip description the VLM gave with its answer on ``event`` (action,
         object_category, instruction; only those it named), from the cache that :meth:`review`

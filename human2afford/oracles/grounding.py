@@ -22,12 +22,12 @@ from human2afford.oracles.grounding import (OracleDetector, OracleDetectorConfig
                                             OracleSamConfig)
 '''
 VOCAB = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ".", "a", "object", "the", "of"]
-MEAN = np.array([0.485, 0.456, 0.406], np.float32)
-STD = np.array([0.229, 0.224, 0.225], np.float32)
 
 
 def _pixels_to_rgb(pixels: np.ndarray) -> np.ndarray:
-    """(3, h, w) ImageNet-normalised -> (h, w, 3) float 0-255."""
+    """(3, h, w) ImageNet-normalised (as the backend normalises) -> (h, w, 3) float 0-255."""
+    from stages.mask.models import MEAN, STD
+
     return (pixels.transpose(1, 2, 0) * STD + MEAN) * 255.0
 
 

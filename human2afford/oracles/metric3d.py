@@ -24,8 +24,6 @@ def metric3d_vit_small(pretrain=False, **kwargs):
     return OracleMetric3d(Path(__file__).parent / "oracle.json")
 '''
 
-MEAN = np.array([123.675, 116.28, 103.53], np.float32)
-STD = np.array([58.395, 57.12, 57.375], np.float32)
 
 
 def write_clone(path: Path, truth_dir: Path, errors: dict) -> tuple[Path, Path]:
@@ -64,7 +62,9 @@ def _module():
         def _one(self, img: np.ndarray) -> np.ndarray:
             from human2afford.oracles.errors import rng_for
 
-            rgb = img.transpose(1, 2, 0) * STD + MEAN
+            from stages.depth_models import METRIC3D_MEAN, METRIC3D_STD  # the backend's normalisation
+
+            rgb = img.transpose(1, 2, 0) * METRIC3D_STD + METRIC3D_MEAN
             inside = np.abs(img).sum(axis=0) > 1e-4  # the padding is the mean: 0 once normalised
             ys, xs = np.nonzero(inside)
             canvas = np.zeros(img.shape[1:], np.float32)

@@ -26,9 +26,6 @@ class NoVerifier:
         """(the event as it stays, None), or (None, why it is dropped)."""
         return Candidate.of(event), None
 
-    def keep(self, record, event) -> str | None:
-        return None
-
     def description(self, record, event) -> dict[str, str]:
         """What the verifier says the kept event shows (instruction, action, object_category)."""
         return {}
